@@ -1,0 +1,50 @@
+# modarm_jax: every target installs what it needs into .venv (Python 3.11).
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-core
+EXTRAS_STAMP := $(VENV)/.installed-bench
+PYTEST_ARGS ?=
+
+.PHONY: demo test test-all lint format bench install clean
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+
+$(STAMP): pyproject.toml constraints.txt | $(PY)
+	$(PY) -m pip install --quiet -c constraints.txt -e ".[test,lint,plot]"
+	touch $@
+
+$(EXTRAS_STAMP): $(STAMP)
+	$(PY) -m pip install --quiet -c constraints.txt -e ".[test,lint,plot,bench]"
+	touch $@
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/modarm library
+	$(VENV)/bin/modarm check experiments/tasks/demo_design.json experiments/tasks/demo_tasks.json \
+		--json out/demo/check.json
+	$(VENV)/bin/modarm export experiments/tasks/demo_design.json --mjcf out/demo/arm.xml --urdf out/demo/arm.urdf
+
+test: $(STAMP)
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+test-all: $(STAMP)
+	$(PY) -m pytest --runslow $(PYTEST_ARGS)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check modarm_jax tests experiments library
+	$(VENV)/bin/ruff format --check modarm_jax tests experiments library
+	$(VENV)/bin/mypy
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format modarm_jax tests experiments library
+	$(VENV)/bin/ruff check --fix modarm_jax tests experiments library
+
+bench: $(EXTRAS_STAMP)
+	$(PY) experiments/bench_ik.py
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .ruff_cache .mypy_cache

@@ -1,0 +1,181 @@
+"""The `modarm` command line: library listing, design checks and exports."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from modarm_jax.errors import ModarmError
+
+__all__ = ["main"]
+
+
+def _library(args):
+    from modarm_jax.api import default_library_path
+    from modarm_jax.library import load_library
+
+    return load_library(args.library or default_library_path())
+
+
+def format_library(lib) -> str:
+    rows = [("module", "kind", "end-eff.", "mass [kg]", "joints", "range [deg]", "in->out [m]")]
+    for m in lib.modules:
+        rng = ", ".join(f"{np.degrees(lo):+.0f}..{np.degrees(hi):+.0f}" for lo, hi in m.joint_ranges)
+        off = np.linalg.norm(m.T_seg_out[:3, 3]) if m.num_joints == 0 else None
+        rows.append(
+            (
+                m.name,
+                m.kind,
+                "yes" if m.end_effector else "",
+                f"{m.mass:.3f}",
+                str(m.num_joints),
+                rng or "-",
+                f"{off:.3f}" if off is not None else "-",
+            )
+        )
+    return _table(rows) + f"\n{len(lib.modules)} modules in {lib.path}"
+
+
+def _table(rows) -> str:
+    widths = [max(len(str(r[i])) for r in rows) for i in range(len(rows[0]))]
+    lines = []
+    for k, r in enumerate(rows):
+        lines.append("  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)).rstrip())
+        if k == 0:
+            lines.append("  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def format_evaluation(ev, tasks, d: int = 0) -> str:
+    """A readable per-task table of one design's evaluation."""
+    design = ev.designs[d]
+    head = (
+        f"design: {' -> '.join(design.names)}\n"
+        f"modules {len(design)}, actuated joints {design.num_joints}, mass {design.mass:.3f} kg\n"
+    )
+    rows = [("task", "target [m]", "direction", "reached", "pos err [mm]", "dir err", "limits", "free", "q [deg]")]
+    for t in range(len(tasks)):
+        p = np.asarray(tasks.position[t])
+        n = np.asarray(tasks.direction[t])
+        q = np.degrees(ev.joint_solution(d, t))
+        rows.append(
+            (
+                str(t),
+                "(" + ", ".join(f"{x:+.3f}" for x in p) + ")",
+                "(" + ", ".join(f"{x:+.2f}" for x in n) + ")",
+                "yes" if ev.reached[d, t] else "NO",
+                f"{1000 * ev.pos_err[d, t]:.1f}",
+                f"{ev.dir_err[d, t]:.4f}",
+                "ok" if ev.within_limits[d, t] else "out",
+                "ok" if ev.collision_free[d, t] else "hit",
+                " ".join(f"{x:+.0f}" for x in q),
+            )
+        )
+    total = ev.total_score[d]
+    tail = (
+        f"\nreached {int(ev.reached[d].sum())}/{len(tasks)} tasks; "
+        f"score sum_i F(C,T_i) = {total:.3f} (F = 10*reach - W_J*N_J - W_M*M)"
+    )
+    return head + _table(rows) + tail
+
+
+def cmd_library(args) -> int:
+    print(format_library(_library(args)))
+    return 0
+
+
+def cmd_check(args) -> int:
+    import jax
+
+    from modarm_jax.evaluate import evaluate
+    from modarm_jax.ik import IKConfig
+    from modarm_jax.library import load_design
+    from modarm_jax.tasks import load_tasks
+
+    lib = _library(args)
+    design = load_design(args.design, lib)
+    tasks = load_tasks(args.tasks)
+    t0 = time.perf_counter()
+    ev = evaluate(lib, design, tasks, key=jax.random.PRNGKey(args.seed), ik_config=IKConfig(restarts=args.restarts))
+    dt = time.perf_counter() - t0
+    print(format_evaluation(ev, tasks))
+    print(f"evaluated in {dt:.2f} s (including compilation)")
+    if args.json:
+        out = {
+            "design": list(design.names),
+            "num_joints": design.num_joints,
+            "mass": design.mass,
+            "score": float(ev.total_score[0]),
+            "tasks": [
+                {
+                    "reached": bool(ev.reached[0, t]),
+                    "q": ev.joint_solution(0, t).tolist(),
+                    "pos_err": float(ev.pos_err[0, t]),
+                    "dir_err": float(ev.dir_err[0, t]),
+                    "within_limits": bool(ev.within_limits[0, t]),
+                    "collision_free": bool(ev.collision_free[0, t]),
+                }
+                for t in range(len(tasks))
+            ],
+        }
+        Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from modarm_jax.api import export_mjcf, export_urdf
+    from modarm_jax.library import load_design
+
+    if not args.mjcf and not args.urdf:
+        raise ModarmError("export: give --mjcf PATH and/or --urdf PATH")
+    lib = _library(args)
+    design = load_design(args.design, lib)
+    if args.mjcf:
+        print(f"wrote {export_mjcf(lib, design, args.mjcf)}")
+    if args.urdf:
+        print(f"wrote {export_urdf(lib, design, args.urdf)}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="modarm", description="Design modular robot arms with JAX.")
+    p.add_argument("--library", help="module library folder (default: the bundled library/)")
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("library", help="list the modules of a library")
+    s.set_defaults(func=cmd_library)
+    s = sub.add_parser("check", help="evaluate one design on a task file and print a table")
+    s.add_argument("design", help='design JSON: {"modules": [names...]}')
+    s.add_argument("tasks", help="task JSON (see README)")
+    s.add_argument("--restarts", type=int, default=8, help="IK starts per target (default 8)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--json", help="also write the results as JSON to this path")
+    s.set_defaults(func=cmd_check)
+    s = sub.add_parser("export", help="write the assembled arm as MJCF and/or URDF")
+    s.add_argument("design")
+    s.add_argument("--mjcf")
+    s.add_argument("--urdf")
+    s.set_defaults(func=cmd_export)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ModarmError as e:
+        print(f"modarm: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("modarm: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,160 @@
+"""evaluate(): every design x every task through the batched IK, scored with the paper's F.
+
+F(C, T) = reach(C, T) - W_J * N_J(C) - W_M * M(C), reach = 10 when the IK meets the position and
+direction tolerances inside the joint limits without touching an obstacle, else 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import jax
+import numpy as np
+
+from modarm_jax.chain import NUM_SLOTS, Chain
+from modarm_jax.compiler import compile_chain
+from modarm_jax.errors import ModarmError
+from modarm_jax.ik import Boxes, IKConfig, IKParams, solve_two_stage
+from modarm_jax.library import Design, Library
+from modarm_jax.tasks import Tasks
+
+__all__ = ["Evaluation", "evaluate", "as_designs", "REACH_REWARD", "W_J", "W_M"]
+
+REACH_REWARD = 10.0
+W_J = 0.1  # paper Table 4: weight of the number of actuated joints
+W_M = 0.1  # paper Table 4: weight of the total mass [1/kg]
+
+
+@dataclasses.dataclass
+class Evaluation:
+    """Per design x task results (numpy): reached [D,T] bool, q [D,T,S] [rad] (chain order,
+    the first num_joints[d] entries are the design's joints), pos_err [D,T] [m], dir_err [D,T]
+    (1 - n.n_ee), within_limits, collision_free [D,T] bool, score [D,T] (F)."""
+
+    designs: list[Design]
+    reached: np.ndarray
+    q: np.ndarray
+    pos_err: np.ndarray
+    dir_err: np.ndarray
+    within_limits: np.ndarray
+    collision_free: np.ndarray
+    score: np.ndarray
+
+    @property
+    def total_score(self) -> np.ndarray:
+        """sum_i F(C, T_i) per design [D]."""
+        return self.score.sum(axis=1)
+
+    @property
+    def all_reached(self) -> np.ndarray:
+        return self.reached.all(axis=1)
+
+    def joint_solution(self, d: int, t: int) -> np.ndarray:
+        """q of design d on task t, only the design's actuated joints [rad]."""
+        return self.q[d, t, : self.designs[d].num_joints]
+
+
+def as_designs(library: Library, designs) -> list[Design]:
+    """Accept a Design, a list of names, or a list of either."""
+    if isinstance(designs, Design):
+        return [designs]
+    if isinstance(designs, Sequence) and designs and all(isinstance(n, str) for n in designs):
+        return [library.design(designs)]
+    out = []
+    for d in designs:
+        out.append(d if isinstance(d, Design) else library.design(d))
+    if not out:
+        raise ModarmError("evaluate: no designs given")
+    return out
+
+
+def _stack_np(chains: list[Chain]) -> Chain:
+    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *chains)
+
+
+def _bucket(n: int, chunk: int) -> int:
+    """Pad batch sizes to powers of two (>= 64, <= chunk) so repeated calls reuse compilations."""
+    return min(chunk, max(64, 1 << int(np.ceil(np.log2(max(n, 1))))))
+
+
+def evaluate(
+    library: Library,
+    designs,
+    tasks: Tasks,
+    key: jax.Array | None = None,
+    ik_config: IKConfig | None = None,
+    ik_params: IKParams | None = None,
+    w_j: float = W_J,
+    w_m: float = W_M,
+    num_slots: int = NUM_SLOTS,
+    chunk: int = 4096,
+    chains: list[Chain] | None = None,
+) -> Evaluation:
+    """Evaluate designs (Design, names, or a list of them) on tasks with the batched IK.
+
+    The solver works to the strictest tolerance among the tasks; `reached` is then judged per
+    task with its own eps_p / eps_n. Lanes (design, task) run in chunks of at most `chunk`.
+    """
+    ds = as_designs(library, designs)
+    if chains is None:
+        chains = [compile_chain(d, num_slots=num_slots) for d in ds]
+    key = jax.random.PRNGKey(0) if key is None else key
+    cfg = ik_config or IKConfig(restarts=8)
+    eps_p = np.asarray(tasks.eps_p, dtype=np.float64)
+    eps_n = np.asarray(tasks.eps_n, dtype=np.float64)
+    prm = ik_params or IKParams()
+    prm = prm.replace(eps_p=float(eps_p.min()), eps_n=float(eps_n.min()))
+    D, T = len(ds), len(tasks)
+    S = num_slots
+    stacked = _stack_np(chains)
+    t_pos = np.asarray(tasks.position)
+    t_dir = np.asarray(tasks.direction)
+    b_lo, b_hi, b_mask = (np.asarray(x) for x in (tasks.box_lo, tasks.box_hi, tasks.box_mask))
+
+    lanes_d = np.repeat(np.arange(D), T)
+    lanes_t = np.tile(np.arange(T), D)
+    n = D * T
+    out = {k: np.zeros(n, dtype=bool) for k in ("reached", "within_limits", "collision_free")}
+    out["pos_err"] = np.zeros(n)
+    out["dir_err"] = np.zeros(n)
+    q = np.zeros((n, S))
+    for c, start in enumerate(range(0, n, chunk)):
+        idx = np.arange(start, min(n, start + chunk))
+        B = _bucket(len(idx), chunk)
+        pad = np.concatenate([idx, np.full(B - len(idx), idx[0])])
+        d_idx, t_idx = lanes_d[pad], lanes_t[pad]
+        chain = jax.tree.map(lambda x: x[0], stacked) if D == 1 else jax.tree.map(lambda x: x[d_idx], stacked)  # noqa: B023
+        boxes = Boxes(lo=b_lo[t_idx], hi=b_hi[t_idx], mask=b_mask[t_idx])
+        res = solve_two_stage(
+            chain, t_pos[t_idx], t_dir[t_idx], jax.random.fold_in(key, c), boxes, cfg, prm
+        )
+        k = len(idx)
+        for name in ("within_limits", "collision_free", "pos_err", "dir_err"):
+            out[name][idx] = np.asarray(getattr(res, name))[:k]
+        q[idx] = np.asarray(res.q)[:k]
+    ok = (
+        (out["pos_err"] <= eps_p[lanes_t])
+        & (out["dir_err"] <= eps_n[lanes_t])
+        & out["within_limits"]
+        & out["collision_free"]
+    )
+    # A target inside an obstacle is unreachable, whatever the arm does.
+    inside = np.any(
+        np.all((t_pos[:, None] >= b_lo) & (t_pos[:, None] <= b_hi), axis=-1) & b_mask, axis=-1
+    )
+    ok &= ~inside[lanes_t]
+    nj = np.array([d.num_joints for d in ds], dtype=np.float64)
+    mass = np.array([d.mass for d in ds])
+    reached = ok.reshape(D, T)
+    score = REACH_REWARD * reached - (w_j * nj + w_m * mass)[:, None]
+    return Evaluation(
+        designs=ds,
+        reached=reached,
+        q=q.reshape(D, T, S),
+        pos_err=out["pos_err"].reshape(D, T),
+        dir_err=out["dir_err"].reshape(D, T),
+        within_limits=out["within_limits"].reshape(D, T),
+        collision_free=out["collision_free"].reshape(D, T),
+        score=score,
+    )

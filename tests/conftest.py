@@ -1,0 +1,37 @@
+"""Shared fixtures: the bundled library, a tiny test library, and the --runslow switch."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def pytest_addoption(parser):
+    parser.addoption("--runslow", action="store_true", default=False, help="run slow tests")
+
+
+def pytest_collection_modifyitems(config, items):
+    if config.getoption("--runslow"):
+        return
+    skip = pytest.mark.skip(reason="slow: run with --runslow (make test-all)")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
+
+
+@pytest.fixture(scope="session")
+def library():
+    from modarm_jax.library import load_library
+
+    return load_library(ROOT / "library")
+
+
+@pytest.fixture(scope="session")
+def tiny_library(tmp_path_factory):
+    from modarm_jax.library import load_library
+    from urdfs import write_library
+
+    return load_library(write_library(tmp_path_factory.mktemp("tiny")))
