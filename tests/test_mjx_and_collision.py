@@ -1,0 +1,86 @@
+"""Two kinematics paths over one chain (MJX vs unrolled) and spheres vs MuJoCo C collisions."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from modarm_jax import kinematics
+from modarm_jax.chain import stack_chains
+from modarm_jax.compiler import compile_chain, mjx_tool_pose, template_mjcf, template_mjx_model
+from modarm_jax.ik import Boxes, _lane_collision_free
+
+SLOTS = 6  # small template keeps the MJX compile short
+
+DESIGNS = [
+    ["base_flange", "shoulder", "bend_90", "elbow", "link_350", "bend_90", "elbow", "wrist", "gripper"],
+    ["base_pedestal", "shoulder", "t_connector", "elbow", "link_200", "offset_connector", "wrist",
+     "gripper"],
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def designs(library):
+    return [library.design(d) for d in DESIGNS]
+
+
+def test_mjx_kinematics_matches_unrolled_fk(designs):
+    chains = stack_chains([compile_chain(d, num_slots=SLOTS) for d in designs])
+    mx = template_mjx_model(SLOTS)
+    rng = np.random.default_rng(0)
+    q = jnp.asarray(rng.uniform(-2, 2, (len(designs), SLOTS)), jnp.float32)
+    p_mjx, R_mjx = jax.jit(jax.vmap(lambda c, qq: mjx_tool_pose(mx, c, qq)))(chains, q)
+    p_fk, R_fk = jax.vmap(kinematics.fk)(chains, q)
+    np.testing.assert_allclose(p_mjx, p_fk, atol=1e-5)
+    np.testing.assert_allclose(R_mjx, R_fk, atol=1e-5)
+
+
+def test_unrolled_fk_matches_mujoco_c_on_template(designs):
+    for d in designs:
+        ch = compile_chain(d)
+        m = mujoco.MjModel.from_xml_string(template_mjcf(d))
+        data = mujoco.MjData(m)
+        rng = np.random.default_rng(1)
+        q = np.zeros(15)
+        q[: d.num_joints] = rng.uniform(-1, 1, d.num_joints)
+        data.qpos[:] = q
+        mujoco.mj_kinematics(m, data)
+        p, R = kinematics.fk(jax.tree.map(jnp.asarray, ch), jnp.asarray(q, jnp.float32))
+        np.testing.assert_allclose(p, data.site_xpos[0], atol=1e-5)
+        np.testing.assert_allclose(R, data.site_xmat[0].reshape(3, 3), atol=1e-5)
+
+
+def _mujoco_hits(model, data, q):
+    data.qpos[:] = q
+    mujoco.mj_forward(model, data)
+    for c in data.contact[: data.ncon]:
+        names = (model.geom(c.geom1).name, model.geom(c.geom2).name)
+        if any(n.startswith("obstacle") for n in names) and c.dist < 0:
+            return True
+    return False
+
+
+def test_spheres_cover_mujoco_collisions(designs):
+    """Covering spheres are conservative: MuJoCo C contact => sphere hit (never the reverse
+    miss), and the two agree on most random configurations."""
+    d = designs[0]
+    boxes = np.array([[[0.15, -0.2, 0.2], [0.4, 0.05, 0.45]], [[-0.3, 0.1, 0.3], [-0.05, 0.35, 0.55]]])
+    m = mujoco.MjModel.from_xml_string(template_mjcf(d, obstacles=boxes))
+    m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_FILTERPARENT)
+    data = mujoco.MjData(m)
+    ch = jax.tree.map(jnp.asarray, compile_chain(d))
+    bx = Boxes(lo=jnp.asarray(boxes[:, 0], jnp.float32), hi=jnp.asarray(boxes[:, 1], jnp.float32),
+               mask=jnp.ones(2, bool))  # fmt: skip
+    rng = np.random.default_rng(2)
+    qs = np.zeros((300, 15))
+    qs[:, : d.num_joints] = rng.uniform(-2.5, 2.5, (300, d.num_joints))
+    free = np.asarray(jax.jit(jax.vmap(_lane_collision_free, in_axes=(None, 0, None)))(
+        jax.tree.map(lambda x: x.astype(jnp.float32) if x.dtype.kind == "f" else x, ch),
+        jnp.asarray(qs, jnp.float32), bx))  # fmt: skip
+    mj = np.array([_mujoco_hits(m, data, q) for q in qs])
+    assert mj.sum() >= 20 and (~mj).sum() >= 20  # both outcomes occur
+    assert not np.any(mj & free), "a MuJoCo contact was missed by the covering spheres"
+    assert np.mean(mj == ~free) > 0.85
