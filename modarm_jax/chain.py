@@ -32,7 +32,7 @@ __all__ = [
 ]
 
 NUM_SLOTS = 15  # paper's Nmax; also the default number of joint slots
-NUM_SPHERES = 128  # default padded number of collision spheres per design
+NUM_SPHERES = 384  # default padded number of collision spheres per design
 
 
 @struct.dataclass

@@ -22,6 +22,7 @@ from modarm_jax.tasks import Tasks
 __all__ = ["Evaluation", "evaluate", "as_designs", "REACH_REWARD", "W_J", "W_M"]
 
 REACH_REWARD = 10.0
+SMALL_SLOTS = 8  # slot bucket for designs with few joints
 W_J = 0.1  # paper Table 4: weight of the number of actuated joints
 W_M = 0.1  # paper Table 4: weight of the total mass [1/kg]
 
@@ -87,7 +88,7 @@ def evaluate(
     ik_params: IKParams | None = None,
     w_j: float = W_J,
     w_m: float = W_M,
-    num_slots: int = NUM_SLOTS,
+    num_slots: int | None = None,
     chunk: int = 4096,
     chains: list[Chain] | None = None,
 ) -> Evaluation:
@@ -95,8 +96,12 @@ def evaluate(
 
     The solver works to the strictest tolerance among the tasks; `reached` is then judged per
     task with its own eps_p / eps_n. Lanes (design, task) run in chunks of at most `chunk`.
+    num_slots: padded joint slots; None picks 8 when every design has at most 8 joints, else 15
+    (fewer slots: less work per iteration and a shorter compile).
     """
     ds = as_designs(library, designs)
+    if num_slots is None:
+        num_slots = SMALL_SLOTS if max(d.num_joints for d in ds) <= SMALL_SLOTS else NUM_SLOTS
     if chains is None:
         chains = [compile_chain(d, num_slots=num_slots) for d in ds]
     key = jax.random.PRNGKey(0) if key is None else key
@@ -106,7 +111,7 @@ def evaluate(
     prm = ik_params or IKParams()
     prm = prm.replace(eps_p=float(eps_p.min()), eps_n=float(eps_n.min()))
     D, T = len(ds), len(tasks)
-    S = num_slots
+    S = int(np.asarray(chains[0].lower).shape[-1])
     stacked = _stack_np(chains)
     t_pos = np.asarray(tasks.position)
     t_dir = np.asarray(tasks.direction)
