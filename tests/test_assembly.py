@@ -15,7 +15,9 @@ from modarm_jax.compiler import compile_chain
 
 def _f32(ch):
     return jax.tree.map(
-        lambda x: jnp.asarray(x, jnp.float32) if np.asarray(x).dtype.kind == "f" else jnp.asarray(x),
+        lambda x: (
+            jnp.asarray(x, jnp.float32) if np.asarray(x).dtype.kind == "f" else jnp.asarray(x)
+        ),
         ch,
     )
 
@@ -44,8 +46,12 @@ def test_assembled_chain_matches_compiled_chain(which, request):
         pc, Rc = fk(ch_c, jnp.asarray(q_c, jnp.float32))
         np.testing.assert_allclose(pa, pc, atol=2e-6)
         np.testing.assert_allclose(Ra, Rc, atol=2e-6)
-        sa = np.asarray(spheres(ch_a, jnp.asarray(q_a, jnp.float32)))[np.asarray(ch_a.sphere_radius) > 0]
-        sc = np.asarray(spheres(ch_c, jnp.asarray(q_c, jnp.float32)))[np.asarray(ch_c.sphere_radius) > 0]
+        sa = np.asarray(spheres(ch_a, jnp.asarray(q_a, jnp.float32)))[
+            np.asarray(ch_a.sphere_radius) > 0
+        ]
+        sc = np.asarray(spheres(ch_c, jnp.asarray(q_c, jnp.float32)))[
+            np.asarray(ch_c.sphere_radius) > 0
+        ]
         assert sa.shape == sc.shape
         np.testing.assert_allclose(np.sort(sa, axis=0), np.sort(sc, axis=0), atol=2e-6)
 

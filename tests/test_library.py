@@ -24,7 +24,7 @@ def test_bundled_library_has_the_papers_13_modules(library):
     ranges_deg = [160, 145, 120]
     for m, cap, rng in zip(actives, caps, ranges_deg, strict=True):
         assert m.mass <= cap
-        (lo, hi), = m.joint_ranges
+        ((lo, hi),) = m.joint_ranges
         assert abs(hi - lo - 2 * rng * 3.141592653589793 / 180) < 0.05
 
 
@@ -52,7 +52,9 @@ def _load_one(tmp_path, name, text):
 
 BAD_MODULES = {
     "missing_interface": (
-        link().replace('<link name="interface_out"/>', "").replace(
+        link()
+        .replace('<link name="interface_out"/>', "")
+        .replace(
             '<joint name="out" type="fixed"><parent link="tube"/><child link="interface_out"/>\n'
             '    <origin xyz="0 0 0.3" rpy="0 0 0"/></joint>',
             "",
@@ -68,19 +70,31 @@ BAD_MODULES = {
         ),
         r"joint 'q2'.*2 revolute joints",
     ),
-    "prismatic": (active().replace('type="revolute"', 'type="prismatic"'), r"joint 'q'.*'prismatic'"),
-    "continuous": (active().replace('type="revolute"', 'type="continuous"'), r"joint 'q'.*'continuous'"),
+    "prismatic": (
+        active().replace('type="revolute"', 'type="prismatic"'),
+        r"joint 'q'.*'prismatic'",
+    ),
+    "continuous": (
+        active().replace('type="revolute"', 'type="continuous"'),
+        r"joint 'q'.*'continuous'",
+    ),
     "reversed_limits": (active(lower=1.0, upper=-1.0), r"joint 'q'.*lower=1.0 >= upper=-1.0"),
     "missing_limits": (
         re.sub(r"<limit [^>]*/>", "", active()),
         r"joint 'q'.*without <limit",
     ),
-    "zero_mass": (link().replace('<mass value="0.4"/>', '<mass value="0"/>'), r"link 'tube'.*mass.*0"),
+    "zero_mass": (
+        link().replace('<mass value="0.4"/>', '<mass value="0"/>'),
+        r"link 'tube'.*mass.*0",
+    ),
     "negative_mass": (link().replace('<mass value="0.4"/>', '<mass value="-2"/>'), r"mass.*-2"),
     "broken_xml": (link().replace("</robot>", "<robot"), r"xml: broken XML"),
     "in_not_root": (
-        link().replace('<link name="interface_in"/>', '<link name="interface_in"/><link name="x"/>'
-                       '<joint name="xj" type="fixed"><parent link="x"/><child link="interface_in"/></joint>'),
+        link().replace(
+            '<link name="interface_in"/>',
+            '<link name="interface_in"/><link name="x"/>'
+            '<joint name="xj" type="fixed"><parent link="x"/><child link="interface_in"/></joint>',
+        ),
         r"interface_in.*must be the root",
     ),
 }

@@ -67,7 +67,9 @@ def test_spheres_cover_mujoco_collisions(designs):
     """Covering spheres are conservative: MuJoCo C contact => sphere hit (never the reverse
     miss), and the two agree on most random configurations."""
     d = designs[0]
-    boxes = np.array([[[0.15, -0.2, 0.2], [0.4, 0.05, 0.45]], [[-0.3, 0.1, 0.3], [-0.05, 0.35, 0.55]]])
+    boxes = np.array(
+        [[[0.15, -0.2, 0.2], [0.4, 0.05, 0.45]], [[-0.3, 0.1, 0.3], [-0.05, 0.35, 0.55]]]
+    )
     m = mujoco.MjModel.from_xml_string(template_mjcf(d, obstacles=boxes))
     m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_FILTERPARENT)
     data = mujoco.MjData(m)

@@ -38,10 +38,16 @@ def test_make_tasks_shapes_and_obstacle_forms():
 @pytest.mark.parametrize(
     "kwargs, pattern",
     [
-        (dict(positions=[[0.1, 0, 0.5]], directions=[[0, 0, 0]]), r"directions\[0\]: zero direction"),
+        (
+            dict(positions=[[0.1, 0, 0.5]], directions=[[0, 0, 0]]),
+            r"directions\[0\]: zero direction",
+        ),
         (dict(positions=[[0.1, 0, 0.5]], directions=[[0, 0, 2]]), r"directions\[0\]: not a unit"),
         (dict(positions=[[np.nan, 0, 0.5]], directions=[[0, 0, 1]]), r"positions: NaN"),
-        (dict(positions=[[0.1, 0, 1.5]], directions=[[0, 0, 1]]), r"positions\[0\].*outside the task space"),
+        (
+            dict(positions=[[0.1, 0, 1.5]], directions=[[0, 0, 1]]),
+            r"positions\[0\].*outside the task space",
+        ),
         (dict(positions=np.zeros((0, 3)), directions=np.zeros((0, 3))), r"empty"),
         (
             dict(positions=[[0.5, 0, 0.5]], directions=[[0, 0, 1]], obstacles=[[0.0, 0.0, 0.1]]),

@@ -1,0 +1,266 @@
+"""Modular-arm design environment (Whitman et al.) as pure, jittable single-env functions.
+
+State S = (C, T, O): C the modules chosen so far (int32 indices padded with -1, Nmax slots),
+T the task (target position [3] [m], unit tool direction [3]), O an occupancy grid over the
+task space [-1, 1] x [-1, 1] x [0, 1] m in 0.25 m cells (8 x 8 x 4, bool). An action appends one
+module. Valid actions: a base first, never a second base, nothing after an end-effector; the mask
+is part of the observation. Adding an end-effector ends the episode with
+F(C', T) = reach_reward * reach(C', T) - W_J * N_J(C') - W_M * M(C'); filling Nmax slots without
+an end-effector ends it with `fail_reward` (-1); every other step gives 0 (so an episode's return
+is its terminal reward). `step` resets automatically when an episode ends. Vmap `reset` and
+`step` over environments (and `EnvParams` over hyperparameters) at the call site.
+
+The reach test is pluggable: reach_fn(key, config [Nmax] int32, target_pos [3], target_dir [3],
+occupancy [8, 8, 4] bool, params) -> bool (jittable). `make_toy_reach_fn` is a test stand-in.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+__all__ = [
+    "GRID_SHAPE",
+    "GRID_LOW",
+    "CELL_SIZE",
+    "NUM_SLOTS",
+    "ModuleTable",
+    "EnvParams",
+    "EnvState",
+    "Obs",
+    "Env",
+    "ReachFn",
+    "make_env",
+    "cells_containing",
+    "design_stats",
+    "toy_module_table",
+    "make_toy_reach_fn",
+]
+
+NUM_SLOTS = 15  # paper's Nmax
+GRID_SHAPE = (8, 8, 4)
+GRID_LOW = (-1.0, -1.0, 0.0)  # [m] corner of the occupancy grid
+CELL_SIZE = 0.25  # [m]
+
+
+@struct.dataclass
+class ModuleTable:
+    """Per-module arrays [M]: is_base bool, is_end_effector bool, mass [kg], num_joints int32."""
+
+    is_base: jax.Array
+    is_end_effector: jax.Array
+    mass: jax.Array
+    num_joints: jax.Array
+
+    @property
+    def num_modules(self) -> int:
+        return int(self.is_base.shape[-1])
+
+
+@struct.dataclass
+class EnvParams:
+    """Vmappable environment parameters (every field a pytree leaf).
+
+    eps_p [m], eps_n (1 - n.n_ee, as ik.IKParams): success tolerances for reach_fn; w_j [1/joint],
+    w_m [1/kg]: design cost weights; p_o: per-cell obstacle probability; target_low/high [m]:
+    box the target position is drawn from; reach_reward, fail_reward: reward constants.
+    """
+
+    eps_p: float = 0.1
+    eps_n: float = 0.1
+    w_j: float = 0.1
+    w_m: float = 0.1
+    p_o: float = 0.005
+    target_low: tuple[float, float, float] = (-0.5, -0.5, 0.0)
+    target_high: tuple[float, float, float] = (0.5, 0.5, 1.0)
+    reach_reward: float = 10.0
+    fail_reward: float = -1.0
+
+
+@struct.dataclass
+class EnvState:
+    """config [Nmax] int32 (-1 padded), target_pos [3] [m], target_dir [3] (unit),
+    occupancy GRID_SHAPE bool, num_modules int32."""
+
+    config: jax.Array
+    target_pos: jax.Array
+    target_dir: jax.Array
+    occupancy: jax.Array
+    num_modules: jax.Array
+
+
+@struct.dataclass
+class Obs:
+    """config [Nmax] int32 (-1 padded), task [6] (target position [m], unit direction),
+    occupancy GRID_SHAPE bool, mask [M] bool (valid actions)."""
+
+    config: jax.Array
+    task: jax.Array
+    occupancy: jax.Array
+    mask: jax.Array
+
+
+ReachFn = Callable[[jax.Array, jax.Array, jax.Array, jax.Array, jax.Array, EnvParams], jax.Array]
+
+
+def cells_containing(point: jax.Array) -> jax.Array:
+    """GRID_SHAPE bool: cells whose closed box contains `point` [3] [m] (1 cell inside a cell,
+    up to 8 on shared faces/corners; e.g. the 4 floor cells around the origin)."""
+    centres = [
+        GRID_LOW[d] + CELL_SIZE * (jnp.arange(GRID_SHAPE[d], dtype=jnp.float32) + 0.5)
+        for d in range(3)
+    ]
+    half = 0.5 * CELL_SIZE + 1e-6
+    inside = [jnp.abs(point[d] - centres[d]) <= half for d in range(3)]
+    return inside[0][:, None, None] & inside[1][None, :, None] & inside[2][None, None, :]
+
+
+def design_stats(table: ModuleTable, config: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(number of joints N_J int32, total mass M [kg]) of a -1 padded config [Nmax]."""
+    filled = config >= 0
+    idx = jnp.clip(config, 0, table.num_modules - 1)
+    nj = jnp.sum(jnp.where(filled, table.num_joints[idx], 0))
+    mass = jnp.sum(jnp.where(filled, table.mass[idx], 0.0))
+    return nj.astype(jnp.int32), mass
+
+
+@dataclass(frozen=True, eq=False)
+class Env:
+    """Bundle of pure functions for one environment (vmap them at the call site).
+
+    reset(key, params) -> (obs, state)
+    step(key, state, action, params) -> (obs, state, reward, done, info); resets when done.
+    action_mask(config) -> [M] bool.  observe(state) -> Obs.
+    """
+
+    table: ModuleTable
+    num_slots: int
+    num_actions: int
+    reset: Callable
+    step: Callable
+    action_mask: Callable
+    observe: Callable
+    grid_shape: tuple[int, int, int] = GRID_SHAPE
+
+
+def make_env(table: ModuleTable, reach_fn: ReachFn, num_slots: int = NUM_SLOTS) -> Env:
+    """Build the environment for a module library `table` and a jittable `reach_fn`."""
+    m = table.num_modules
+
+    def action_mask(config: jax.Array) -> jax.Array:
+        n = jnp.sum(config >= 0)
+        last = config[jnp.clip(n - 1, 0, num_slots - 1)]
+        last_ee = (n > 0) & table.is_end_effector[jnp.clip(last, 0, m - 1)]
+        mask = jnp.where(n == 0, table.is_base, ~table.is_base)
+        return mask & ~last_ee & (n < num_slots)
+
+    def observe(state: EnvState) -> Obs:
+        return Obs(
+            config=state.config,
+            task=jnp.concatenate([state.target_pos, state.target_dir]),
+            occupancy=state.occupancy,
+            mask=action_mask(state.config),
+        )
+
+    def reset(key: jax.Array, params: EnvParams) -> tuple[Obs, EnvState]:
+        # one uniform draw for everything (each PRNG call costs seconds of CPU compile time)
+        cells = int(np.prod(GRID_SHAPE))
+        u = jax.random.uniform(key, (5 + cells,), jnp.float32)
+        low = jnp.asarray(params.target_low, jnp.float32)
+        high = jnp.asarray(params.target_high, jnp.float32)
+        pos = low + (high - low) * u[:3]
+        # uniform on the unit sphere (Archimedes): z ~ U[-1, 1], azimuth ~ U[0, 2 pi)
+        z = 2.0 * u[3] - 1.0
+        phi = 2.0 * jnp.pi * u[4]
+        r = jnp.sqrt(jnp.maximum(1.0 - z * z, 0.0))
+        d = jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), z])
+        occ = (u[5:] < params.p_o).reshape(GRID_SHAPE)
+        occ = occ & ~cells_containing(jnp.zeros(3)) & ~cells_containing(pos)
+        state = EnvState(
+            config=jnp.full((num_slots,), -1, jnp.int32),
+            target_pos=pos,
+            target_dir=d,
+            occupancy=occ,
+            num_modules=jnp.zeros((), jnp.int32),
+        )
+        return observe(state), state
+
+    def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
+        k_reach, k_reset = jax.random.split(key)
+        action = jnp.asarray(action, jnp.int32)
+        valid = action_mask(state.config)[jnp.clip(action, 0, m - 1)] & (action >= 0) & (action < m)
+        a = jnp.clip(action, 0, m - 1)
+        n = state.num_modules
+        config = jnp.where(jnp.arange(num_slots) == n, a, state.config)
+        n_next = n + 1
+        is_ee = table.is_end_effector[a]
+        nj, mass = design_stats(table, config)
+        reached = jnp.asarray(
+            reach_fn(k_reach, config, state.target_pos, state.target_dir, state.occupancy, params),
+            jnp.bool_,
+        )
+        design_reward = params.reach_reward * reached - params.w_j * nj - params.w_m * mass
+        done_ee = valid & is_ee
+        done_fail = ~valid | (~is_ee & (n_next >= num_slots))
+        done = done_ee | done_fail
+        reward = jnp.where(done_ee, design_reward, jnp.where(done_fail, params.fail_reward, 0.0))
+        next_state = state.replace(config=config, num_modules=n_next)
+        _, reset_state = reset(k_reset, params)
+        new_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, next_state)
+        info = {
+            "success": done_ee & reached,
+            "invalid": ~valid,
+            "final_config": config,
+            "num_joints": nj,
+            "mass": mass,
+        }
+        return observe(new_state), new_state, reward.astype(jnp.float32), done, info
+
+    return Env(
+        table=table,
+        num_slots=num_slots,
+        num_actions=m,
+        reset=reset,
+        step=step,
+        action_mask=action_mask,
+        observe=observe,
+    )
+
+
+# --- toy library (test / benchmark stand-in for the real IK) --------------------------------
+
+
+def toy_module_table() -> tuple[ModuleTable, np.ndarray]:
+    """A 7-module toy library and per-module "lengths" [m]:
+    0 base A (1.0 kg, 0 joints), 1 base B (3.0 kg, 1 joint), 2 joint J (0.5 kg, 1 joint, 0.3 m),
+    3 link L (0.4 kg, 0.5 m), 4 double joint (2.0 kg, 2 joints, 0.2 m), 5 short link (0.3 kg,
+    0.1 m), 6 end-effector (0.1 kg); bases and the end-effector are 0.1 m long."""
+    table = ModuleTable(
+        is_base=jnp.array([True, True, False, False, False, False, False]),
+        is_end_effector=jnp.array([False, False, False, False, False, False, True]),
+        mass=jnp.array([1.0, 3.0, 0.5, 0.4, 2.0, 0.3, 0.1], jnp.float32),
+        num_joints=jnp.array([0, 1, 1, 0, 2, 0, 0], jnp.int32),
+    )
+    lengths = np.array([0.1, 0.1, 0.3, 0.5, 0.2, 0.1, 0.1], np.float32)
+    return table, lengths
+
+
+def make_toy_reach_fn(table: ModuleTable, lengths, min_joints: int = 2) -> ReachFn:
+    """Toy reach: reached iff N_J >= min_joints and the summed module lengths >= |target| [m].
+    Ignores the key, direction and obstacles."""
+    lengths = jnp.asarray(lengths, jnp.float32)
+
+    def reach_fn(key, config, target_pos, target_dir, occupancy, params) -> jax.Array:
+        del key, target_dir, occupancy, params
+        filled = config >= 0
+        idx = jnp.clip(config, 0, lengths.shape[0] - 1)
+        total_len = jnp.sum(jnp.where(filled, lengths[idx], 0.0))
+        nj, _ = design_stats(table, config)
+        return (nj >= min_joints) & (total_len >= jnp.linalg.norm(target_pos))
+
+    return reach_fn

@@ -1,0 +1,136 @@
+"""Design environment: masks, rewards, obstacle grid, automatic reset, vmapping."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from modarm_jax import replay
+from modarm_jax.env import (
+    EnvParams,
+    cells_containing,
+    make_env,
+    make_toy_reach_fn,
+    toy_module_table,
+)
+
+# toy library: 0 base A, 1 base B, 2 joint, 3 link, 4 double joint, 5 short link, 6 end-effector
+SLOTS = 4
+PARAMS = EnvParams(w_j=0.2, w_m=1.0, target_low=(0.3, 0.0, 0.4), target_high=(0.3, 0.0, 0.4))
+
+
+@pytest.fixture(scope="module")
+def env():
+    table, lengths = toy_module_table()
+    e = make_env(table, make_toy_reach_fn(table, lengths), num_slots=SLOTS)
+    step = jax.jit(e.step)
+    reset = jax.jit(e.reset)
+    mask = jax.jit(e.action_mask)
+    return e, reset, step, mask
+
+
+def rollout(env, actions, params=PARAMS, key=0):
+    _, reset, step, _ = env
+    obs, state = reset(jax.random.key(key), params)
+    out = []
+    for i, a in enumerate(actions):
+        obs, state, r, d, info = step(jax.random.key(100 + i), state, jnp.int32(a), params)
+        out.append((obs, state, float(r), bool(d), info))
+    return out
+
+
+def test_masks(env):
+    _, _, _, mask = env
+    empty = jnp.full((SLOTS,), -1, jnp.int32)
+    np.testing.assert_array_equal(mask(empty), [1, 1, 0, 0, 0, 0, 0])  # base first
+    np.testing.assert_array_equal(mask(jnp.array([0, -1, -1, -1])), [0, 0, 1, 1, 1, 1, 1])
+    np.testing.assert_array_equal(mask(jnp.array([1, 2, 3, -1])), [0, 0, 1, 1, 1, 1, 1])
+    assert not np.any(mask(jnp.array([0, 2, 6, -1])))  # nothing after an end-effector
+    assert not np.any(mask(jnp.array([0, 2, 3, 2])))  # full
+
+
+def test_reward_end_effector_is_design_score(env):
+    # |target| = 0.5; [0, 2, 2, 6]: 2 joints, length 0.8 -> reached; mass 2.1
+    steps = rollout(env, [0, 2, 2, 6])
+    assert [s[3] for s in steps] == [False, False, False, True]
+    assert [s[2] for s in steps[:3]] == [0.0, 0.0, 0.0]
+    np.testing.assert_allclose(steps[-1][2], 10.0 - 0.2 * 2 - 1.0 * 2.1, rtol=1e-6)
+    assert bool(steps[-1][4]["success"])
+    np.testing.assert_array_equal(steps[-1][4]["final_config"], [0, 2, 2, 6])
+    # [0, 3, 6]: no joints -> not reached -> F = -W_M * 1.5
+    steps = rollout(env, [0, 3, 6])
+    np.testing.assert_allclose(steps[-1][2], -1.5, rtol=1e-6)
+    assert steps[-1][3] and not bool(steps[-1][4]["success"])
+
+
+def test_reward_minus_one_at_nmax_without_end_effector(env):
+    steps = rollout(env, [0, 2, 3, 2])
+    assert [s[3] for s in steps] == [False, False, False, True]
+    assert steps[-1][2] == -1.0
+
+
+def test_auto_reset(env):
+    steps = rollout(env, [0, 2, 2, 6, 1])
+    obs, state = steps[3][0], steps[3][1]  # after the terminal step: a fresh episode
+    assert int(state.num_modules) == 0
+    np.testing.assert_array_equal(obs.config, [-1] * SLOTS)
+    np.testing.assert_array_equal(obs.mask, [1, 1, 0, 0, 0, 0, 0])
+    assert int(steps[4][1].num_modules) == 1 and int(steps[4][0].config[0]) == 1
+
+
+def test_invalid_action_ends_episode(env):
+    steps = rollout(env, [2])  # not a base
+    assert steps[0][3] and steps[0][2] == -1.0 and bool(steps[0][4]["invalid"])
+
+
+def test_obstacles_never_in_base_or_target_cell(env):
+    e, _, _, _ = env
+    params = EnvParams(p_o=0.9)  # nearly full grid, random targets
+    keys = jax.random.split(jax.random.key(0), 256)
+    obs, state = jax.jit(jax.vmap(e.reset, in_axes=(0, None)))(keys, params)
+    occ = np.asarray(state.occupancy)
+    base = np.asarray(cells_containing(jnp.zeros(3)))
+    assert base.sum() == 4 and base[3:5, 3:5, 0].all()  # the 4 floor cells around the origin
+    assert not np.any(occ & base)
+    target_cells = np.asarray(jax.vmap(cells_containing)(state.target_pos))
+    assert np.all(target_cells.sum(axis=(1, 2, 3)) >= 1)
+    assert not np.any(occ & target_cells)
+    assert 0.8 < occ.mean() < 0.9  # the rest is drawn with p_o
+    pos, d = np.asarray(state.target_pos), np.asarray(state.target_dir)
+    assert np.all(pos >= [-0.5, -0.5, 0]) and np.all(pos <= [0.5, 0.5, 1])
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, rtol=1e-5)
+    assert abs(d.mean(axis=0)).max() < 0.15  # roughly uniform on the sphere
+    np.testing.assert_array_equal(obs.task[:, :3], pos)
+
+
+def test_vmapped_step_over_envs_and_params(env):
+    e, _, _, _ = env
+    n = 3
+    params = jax.tree.map(lambda x: jnp.stack([jnp.asarray(x)] * n), PARAMS)
+    params = params.replace(w_m=jnp.array([0.0, 1.0, 2.0]))
+    keys = jax.random.split(jax.random.key(0), n)
+    step = jax.jit(jax.vmap(e.step))
+    obs, state = jax.jit(jax.vmap(e.reset))(keys, params)
+    for a in [0, 2, 2, 6]:
+        obs, state, r, d, _ = step(keys, state, jnp.full((n,), a), params)
+    np.testing.assert_allclose(r, 10.0 - 0.4 - 2.1 * np.array([0.0, 1.0, 2.0]), rtol=1e-6)
+    assert np.all(np.asarray(d))
+
+
+def test_compact_transition_roundtrip(env):
+    e, reset, step, _ = env
+    params = PARAMS.replace(p_o=0.3)
+    obs, state = reset(jax.random.key(0), params)
+    obs, state, *_ = step(jax.random.key(1), state, jnp.int32(0), params)  # config [0, -1, ...]
+    next_obs, *_ = step(jax.random.key(2), state, jnp.int32(3), params)
+    item = jax.jit(replay.encode_transition)(obs, jnp.int32(3), 0.0, False)
+    assert item["config"].dtype == jnp.int8 and item["occupancy"].shape == (32,)
+    decode = jax.jit(lambda it: replay.decode_transition(it, e.grid_shape, e.action_mask))
+    d_obs, a, r, done, d_next = decode(item)
+    for x, y in zip(jax.tree.leaves(d_obs), jax.tree.leaves(obs), strict=True):
+        np.testing.assert_array_equal(x, y)
+    for x, y in zip(jax.tree.leaves(d_next), jax.tree.leaves(next_obs), strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert int(a) == 3 and not bool(done) and float(r) == 0.0
