@@ -45,6 +45,8 @@ format: $(STAMP)
 
 bench: $(EXTRAS_STAMP)
 	$(PY) experiments/bench_ik.py
+	$(PY) experiments/bench_pybullet.py
+	$(PY) experiments/bench_train.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache .mypy_cache

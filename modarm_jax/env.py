@@ -36,6 +36,7 @@ __all__ = [
     "Env",
     "ReachFn",
     "make_env",
+    "TaskSet",
     "cells_containing",
     "design_stats",
     "toy_module_table",
@@ -135,6 +136,8 @@ class Env:
 
     reset(key, params) -> (obs, state)
     step(key, state, action, params) -> (obs, state, reward, done, info); resets when done.
+    step_batch(keys [E], states [E], actions [E], params): the same over E envs, running the
+    reach test only where an end-effector was added.
     action_mask(config) -> [M] bool.  observe(state) -> Obs.
     """
 
@@ -143,13 +146,30 @@ class Env:
     num_actions: int
     reset: Callable
     step: Callable
+    step_batch: Callable
     action_mask: Callable
     observe: Callable
     grid_shape: tuple[int, int, int] = GRID_SHAPE
 
 
-def make_env(table: ModuleTable, reach_fn: ReachFn, num_slots: int = NUM_SLOTS) -> Env:
-    """Build the environment for a module library `table` and a jittable `reach_fn`."""
+@struct.dataclass
+class TaskSet:
+    """A fixed set of T tasks episodes draw from uniformly: target_pos [T,3] [m], target_dir
+    [T,3] (unit), occupancy [T,8,8,4] bool."""
+
+    target_pos: jax.Array
+    target_dir: jax.Array
+    occupancy: jax.Array
+
+
+def make_env(
+    table: ModuleTable,
+    reach_fn: ReachFn,
+    num_slots: int = NUM_SLOTS,
+    task_set: TaskSet | None = None,
+) -> Env:
+    """Build the environment for a module library `table` and a jittable `reach_fn`. Episodes
+    draw random tasks (EnvParams bounds, p_o), or uniformly from `task_set` when given."""
     m = table.num_modules
 
     def action_mask(config: jax.Array) -> jax.Array:
@@ -181,6 +201,12 @@ def make_env(table: ModuleTable, reach_fn: ReachFn, num_slots: int = NUM_SLOTS) 
         d = jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), z])
         occ = (u[5:] < params.p_o).reshape(GRID_SHAPE)
         occ = occ & ~cells_containing(jnp.zeros(3)) & ~cells_containing(pos)
+        if task_set is not None:
+            n_tasks = task_set.target_pos.shape[0]
+            i = jnp.minimum((u[0] * n_tasks).astype(jnp.int32), n_tasks - 1)
+            pos = task_set.target_pos[i]
+            d = task_set.target_dir[i]
+            occ = task_set.occupancy[i]
         state = EnvState(
             config=jnp.full((num_slots,), -1, jnp.int32),
             target_pos=pos,
@@ -190,27 +216,26 @@ def make_env(table: ModuleTable, reach_fn: ReachFn, num_slots: int = NUM_SLOTS) 
         )
         return observe(state), state
 
-    def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
-        k_reach, k_reset = jax.random.split(key)
+    def _advance(state: EnvState, action: jax.Array):
+        """Append `action`: (config', valid, is_ee, done_ee, done_fail) for one env."""
         action = jnp.asarray(action, jnp.int32)
         valid = action_mask(state.config)[jnp.clip(action, 0, m - 1)] & (action >= 0) & (action < m)
         a = jnp.clip(action, 0, m - 1)
         n = state.num_modules
         config = jnp.where(jnp.arange(num_slots) == n, a, state.config)
-        n_next = n + 1
         is_ee = table.is_end_effector[a]
-        nj, mass = design_stats(table, config)
-        reached = jnp.asarray(
-            reach_fn(k_reach, config, state.target_pos, state.target_dir, state.occupancy, params),
-            jnp.bool_,
-        )
-        design_reward = params.reach_reward * reached - params.w_j * nj - params.w_m * mass
         done_ee = valid & is_ee
-        done_fail = ~valid | (~is_ee & (n_next >= num_slots))
+        done_fail = ~valid | (~is_ee & (n + 1 >= num_slots))
+        return config, valid, done_ee, done_fail
+
+    def _finish(key, state, config, valid, done_ee, done_fail, reached, params):
+        """Reward, automatic reset and info for one env, given the reach flag."""
+        nj, mass = design_stats(table, config)
+        design_reward = params.reach_reward * reached - params.w_j * nj - params.w_m * mass
         done = done_ee | done_fail
         reward = jnp.where(done_ee, design_reward, jnp.where(done_fail, params.fail_reward, 0.0))
-        next_state = state.replace(config=config, num_modules=n_next)
-        _, reset_state = reset(k_reset, params)
+        next_state = state.replace(config=config, num_modules=state.num_modules + 1)
+        _, reset_state = reset(key, params)
         new_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, next_state)
         info = {
             "success": done_ee & reached,
@@ -221,12 +246,53 @@ def make_env(table: ModuleTable, reach_fn: ReachFn, num_slots: int = NUM_SLOTS) 
         }
         return observe(new_state), new_state, reward.astype(jnp.float32), done, info
 
+    def step(key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams):
+        k_reach, k_reset = jax.random.split(key)
+        config, valid, done_ee, done_fail = _advance(state, action)
+        reached = jnp.asarray(
+            reach_fn(k_reach, config, state.target_pos, state.target_dir, state.occupancy, params),
+            jnp.bool_,
+        )
+        return _finish(k_reset, state, config, valid, done_ee, done_fail, reached, params)
+
+    def step_batch(keys: jax.Array, states: EnvState, actions: jax.Array, params: EnvParams):
+        """`step` over a batch [E] of envs (same results as vmap(step)), but the reach test runs
+        only for the envs that just added an end-effector: they are packed into groups of
+        K = ceil(E/4) lanes and solved group by group (a loop whose trip count is the number of
+        groups needed), instead of solving all E every step."""
+        E = actions.shape[0]
+        K = max(1, -(-E // 4))
+        kr = jax.vmap(jax.random.split)(keys)
+        k_reach, k_reset = kr[:, 0], kr[:, 1]
+        config, valid, done_ee, done_fail = jax.vmap(_advance)(states, actions)
+        order = jnp.argsort(~done_ee, stable=True)  # envs needing the test first
+        count = jnp.sum(done_ee)
+        pad = (-E) % K
+        order = jnp.concatenate([order, jnp.zeros((pad,), order.dtype)])
+        reach_v = jax.vmap(reach_fn, in_axes=(0, 0, 0, 0, 0, None))
+
+        def group(i, reached):
+            idx = jax.lax.dynamic_slice(order, (i * K,), (K,))
+            r = reach_v(
+                k_reach[idx], config[idx], states.target_pos[idx], states.target_dir[idx],
+                states.occupancy[idx], params,
+            )  # fmt: skip
+            use = (i * K + jnp.arange(K)) < count
+            return reached.at[idx].set(jnp.where(use, r, reached[idx]))
+
+        n_groups = (count + K - 1) // K
+        reached = jax.lax.fori_loop(0, n_groups, group, jnp.zeros((E,), jnp.bool_))
+        return jax.vmap(_finish, in_axes=(0, 0, 0, 0, 0, 0, 0, None))(
+            k_reset, states, config, valid, done_ee, done_fail, reached, params
+        )
+
     return Env(
         table=table,
         num_slots=num_slots,
         num_actions=m,
         reset=reset,
         step=step,
+        step_batch=step_batch,
         action_mask=action_mask,
         observe=observe,
     )

@@ -193,7 +193,7 @@ def make_train_fns(config: TrainConfig, env: Env | None = None) -> TrainFns:
         u = jax.random.uniform(k_act, (E, env.num_actions + 1))
         rand = dqn.masked_argmax(u[:, 1:], obs.mask)  # uniform over valid actions
         action = jnp.where(u[:, 0] < eps, rand, greedy)
-        next_obs, env_state, reward, done, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+        next_obs, env_state, reward, done, info = env.step_batch(
             jax.random.split(k_step, E), state.env_state, action, hp.env
         )
         items = jax.vmap(replay.encode_transition)(obs, action, reward, done)
@@ -277,14 +277,14 @@ def run_training(
     config: TrainConfig,
     hparams: HParams,
     key: jax.Array,
-    callback: Callable[[int, TrainState, dict], None] | None = None,
+    callback: Callable[[int, TrainState, dict, dict], None] | None = None,
     env: Env | None = None,
     state: TrainState | None = None,
     progress: bool = True,
 ) -> tuple[TrainState, list[dict]]:
     """Host driver: run `config.num_iterations` iterations in jitted chunks of `chunk_size`
     (the last one may be shorter), with a tqdm bar. After each chunk, callback(chunk_index,
-    state, summary) is called (e.g. to checkpoint; the state is donated to the next chunk, so
+    state, summary, metrics) is called (metrics: per-iteration numpy arrays of the chunk) (e.g. to checkpoint; the state is donated to the next chunk, so
     copy what you keep with jax.device_get). Pass `state` to resume; its `step` is respected.
     Returns (final state, list of per-chunk summaries incl. "steps" and "steps_per_s")."""
     from tqdm.auto import tqdm
@@ -313,7 +313,7 @@ def run_training(
             loss=f"{summary['loss']:.3g}",
         )
         if callback is not None:
-            callback(chunk, state, summary)
+            callback(chunk, state, summary, metrics)
         chunk += 1
     bar.close()
     return state, history

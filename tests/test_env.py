@@ -134,3 +134,24 @@ def test_compact_transition_roundtrip(env):
     for x, y in zip(jax.tree.leaves(d_next), jax.tree.leaves(next_obs), strict=True):
         np.testing.assert_array_equal(x, y)
     assert int(a) == 3 and not bool(done) and float(r) == 0.0
+
+
+def test_step_batch_equals_vmapped_step(env):
+    """The packed reach evaluation of step_batch gives exactly vmap(step)'s results, also when
+    more envs finish than one group holds (E = 10 -> groups of 3)."""
+    e, _, _, _ = env
+    E = 10
+    keys = jax.random.split(jax.random.key(1), E)
+    obs, state = jax.vmap(e.reset, in_axes=(0, None))(keys, PARAMS)
+    vstep = jax.jit(jax.vmap(e.step, in_axes=(0, 0, 0, None)))
+    bstep = jax.jit(e.step_batch)
+    rng = np.random.default_rng(0)
+    s1 = s2 = state
+    for t in range(12):
+        k = jax.random.split(jax.random.key(50 + t), E)
+        acts = jnp.asarray(rng.integers(0, 7, E), jnp.int32)
+        out1 = vstep(k, s1, acts, PARAMS)
+        out2 = bstep(k, s2, acts, PARAMS)
+        for a, b in zip(jax.tree.leaves(out1), jax.tree.leaves(out2), strict=True):
+            np.testing.assert_array_equal(a, b)
+        s1, s2 = out1[1], out2[1]

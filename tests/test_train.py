@@ -77,7 +77,7 @@ def learned(toy):
         LEARN,
         HP,
         jax.random.key(0),
-        callback=lambda i, s, m: summaries.append((i, int(s.step), m)),
+        callback=lambda i, s, m, _: summaries.append((i, int(s.step), m)),
         env=env,
         progress=False,
     )
