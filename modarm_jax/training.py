@@ -81,6 +81,9 @@ def preset(name: str, **overrides) -> tuple[TrainConfig, HParams]:
     return dataclasses.replace(config, **overrides), hp
 
 
+_ENV_CACHE: dict = {}
+
+
 def make_design_env(
     library: Library,
     ik_config: IKConfig = IKConfig(restarts=4),  # noqa: B008
@@ -88,7 +91,11 @@ def make_design_env(
 ) -> tuple[Env, ModuleTables]:
     """The paper's design MDP on a module library, reach from the batched IK with obstacles.
     With `tasks` (a Tasks), episodes draw from those tasks (obstacle boxes become the grid
-    cells they overlap) instead of random ones."""
+    cells they overlap) instead of random ones. Without tasks the env is cached per library
+    folder, module list and IK config, so repeated runs reuse their compiled programs."""
+    cache_key = (str(Path(library.path).resolve()), tuple(library.names), ik_config)
+    if tasks is None and cache_key in _ENV_CACHE:
+        return _ENV_CACHE[cache_key]
     tables = module_tables(library)
     table = ModuleTable(
         is_base=tables.is_base,
@@ -103,7 +110,10 @@ def make_design_env(
             target_dir=jnp.asarray(tasks.direction, jnp.float32),
             occupancy=jnp.asarray(_tasks_occupancy(tasks)),
         )
-    return make_env(table, make_reach_fn(tables, ik_config), task_set=task_set), tables
+    out = make_env(table, make_reach_fn(tables, ik_config), task_set=task_set), tables
+    if tasks is None:
+        _ENV_CACHE[cache_key] = out
+    return out
 
 
 # ---------------------------------------------------------------------------------- files
@@ -221,19 +231,21 @@ def train_design(
     progress: bool = True,
     checkpoint_every_s: float = 10.0,
     ik_config: IKConfig = IKConfig(restarts=4),  # noqa: B008
+    tasks=None,
 ) -> Checkpoint:
     """Train a Q-network on a library; write checkpoint, metrics and config into `out`.
 
     With resume=True and a checkpoint in `out`, training continues from it (same config).
     Ctrl-C stops cleanly: the last checkpoint (at most `checkpoint_every_s` old, and always one
-    per finished run) and the metrics up to it stay intact."""
+    per finished run) and the metrics up to it stay intact. `tasks`: train on these tasks
+    instead of random ones."""
     from modarm_jax.api import default_library_path
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if library is None or isinstance(library, str | Path):
         library = load_library(library or default_library_path())
-    env, _ = make_design_env(library, ik_config)
+    env, _ = make_design_env(library, ik_config, tasks=tasks)
     state = None
     if resume and (out / "checkpoint.msgpack").exists():
         ck = load_checkpoint(out, env=env)

@@ -1,0 +1,449 @@
+"""Batched damped-least-squares inverse kinematics for padded chains (position + tool direction).
+
+Layout: inside the solver every scalar of the problem is its own array over the lanes
+[restarts, targets] (structure of arrays, batch axis last) and the joint slots are unrolled in
+Python, so that one DLS iteration compiles to a single XLA fusion (guarded by a test that counts
+fusions). Per iteration and lane: forward kinematics, analytic geometric Jacobian, a 5-row task
+error (3 position rows + the components of n_ee x n along the tool's x and y axes, so rotation
+about the tool axis is free), a pull toward mid-range in the damped null space, and the damped
+5x5 normal equations solved by an elementwise LDL^T. Iterates are unclamped and wrapped to
+within pi of each joint's mid-range; lanes that are not yet a valid solution are re-seeded every
+`reseed_every` iterations, and the limits are checked at the end. Tricks live in _fastmath.py.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from modarm_jax import kinematics
+from modarm_jax._fastmath import fused_outputs, recip, rsqrt, sincos, wrap_angle
+from modarm_jax.chain import Chain
+
+__all__ = ["IKConfig", "IKParams", "IKResult", "Boxes", "solve", "solve_two_stage", "dls_step"]
+
+
+@dataclasses.dataclass(frozen=True)
+class IKConfig:
+    """Static settings that shape the compiled program (hashable; a jit static argument).
+
+    iterations: DLS iterations per lane (rounded up to a multiple of reseed_every); restarts:
+    parallel starts per target; reseed_every: lanes that are neither a valid solution nor still
+    converging inside the limits get a fresh start every this many iterations (0: never).
+    stage2_*: used by solve_two_stage for the targets the first stage failed.
+    """
+
+    iterations: int = 96
+    restarts: int = 1
+    reseed_every: int = 6
+    stage2_restarts: int = 8
+    stage2_iterations: int = 48
+    stage2_min_batch: int = 64
+
+
+@struct.dataclass
+class IKParams:
+    """Numeric solver settings (a pytree of floats; vmappable).
+
+    damping: lambda^2 added to J J^T [m^2]; eps_p [m], eps_n (1 - n.n_ee): success tolerances;
+    max_step: per-joint step clip per iteration [rad]; null_gain: pull toward mid-range in the
+    null space [1/iteration], scaled by clip((active joints - 6) / 6, 0, 1); dir_weight: weight
+    of the direction rows relative to metres [m]; max_err: the task error's norm is clamped to
+    this per iteration (trust region) [m]; keep_p [m], keep_n: at a re-seed check, lanes within
+    these errors and inside the limits keep converging instead of restarting.
+    """
+
+    damping: float | jax.Array = 2e-3
+    eps_p: float | jax.Array = 0.1
+    eps_n: float | jax.Array = 0.1
+    max_step: float | jax.Array = 1.5
+    null_gain: float | jax.Array = 0.1
+    dir_weight: float | jax.Array = 0.3
+    max_err: float | jax.Array = 0.4
+    keep_p: float | jax.Array = 0.2
+    keep_n: float | jax.Array = 0.2
+
+
+@struct.dataclass
+class Boxes:
+    """Axis-aligned obstacle boxes: lo, hi [..., K, 3] [m]; mask [..., K] bool (False = padding)."""
+
+    lo: jax.Array
+    hi: jax.Array
+    mask: jax.Array
+
+
+@struct.dataclass
+class IKResult:
+    """Best solution per target: q [B,S] [rad], pos_err [B] [m], dir_err [B] (1 - n.n_ee),
+    within_limits, collision_free, reached [B] bool (all criteria met)."""
+
+    q: jax.Array
+    pos_err: jax.Array
+    dir_err: jax.Array
+    within_limits: jax.Array
+    collision_free: jax.Array
+    reached: jax.Array
+
+
+# ----------------------------------------------------------------------------------------------
+# Structure-of-arrays kernel. Vectors are 3-tuples of lane arrays, matrices 3-tuples of columns.
+
+
+class _SoAChain(NamedTuple):
+    rot: tuple  # [S] of 3 columns of 3 scalars (shape () for a shared chain, [B] per target)
+    pos: tuple  # [S] of 3 scalars
+    mid: tuple  # [S] mid-range [rad]
+    lower: tuple
+    upper: tuple
+    active: tuple  # [S] float 0/1
+    tool_rot: tuple  # 3 columns
+    tool_pos: tuple
+    null_scale: jax.Array  # clip((num_active - 6) / 6, 0, 1): the mid-range pull is for redundancy
+
+
+class _Targets(NamedTuple):
+    p: tuple  # 3 arrays [B] [m]
+    n: tuple  # 3 arrays [B], unit
+
+
+def _soa_chain(chain: Chain) -> _SoAChain:
+    f = jnp.float32
+    S = chain.num_slots
+    rot = tuple(
+        tuple(tuple(chain.rot[..., k, i, j].astype(f) for i in range(3)) for j in range(3))
+        for k in range(S)
+    )
+    pos = tuple(tuple(chain.pos[..., k, i].astype(f) for i in range(3)) for k in range(S))
+    lower = tuple(chain.lower[..., k].astype(f) for k in range(S))
+    upper = tuple(chain.upper[..., k].astype(f) for k in range(S))
+    mid = tuple(0.5 * (lo + hi) for lo, hi in zip(lower, upper, strict=True))
+    active = tuple(chain.active[..., k].astype(f) for k in range(S))
+    tool_rot = tuple(tuple(chain.tool_rot[..., i, j].astype(f) for i in range(3)) for j in range(3))
+    tool_pos = tuple(chain.tool_pos[..., i].astype(f) for i in range(3))
+    n_active = jnp.sum(chain.active.astype(f), axis=-1)
+    null_scale = jnp.clip((n_active - 6.0) / 6.0, 0.0, 1.0)
+    return _SoAChain(rot, pos, mid, lower, upper, active, tool_rot, tool_pos, null_scale)
+
+
+def _mv(R, v):
+    return tuple(R[0][i] * v[0] + R[1][i] * v[1] + R[2][i] * v[2] for i in range(3))
+
+
+def _mm(A, B):
+    return tuple(_mv(A, col) for col in B)
+
+
+def _add(a, b):
+    return tuple(x + y for x, y in zip(a, b, strict=True))
+
+
+def _sub(a, b):
+    return tuple(x - y for x, y in zip(a, b, strict=True))
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _soa_fk(q, c: _SoAChain):
+    """Joint axes z_k, joint origins o_k, tool frame columns and tool position, all SoA."""
+    axes, origins = [], []
+    R = p = None  # F_0 = identity, handled without arithmetic
+    for k in range(len(q)):
+        if R is None:
+            RJ, pJ = c.rot[k], c.pos[k]
+        else:
+            RJ, pJ = _mm(R, c.rot[k]), _add(p, _mv(R, c.pos[k]))
+        s, co = sincos(q[k])
+        x, y, z = RJ
+        R = (
+            tuple(co * a + s * b for a, b in zip(x, y, strict=True)),
+            tuple(co * b - s * a for a, b in zip(x, y, strict=True)),
+            z,
+        )
+        p = pJ
+        axes.append(z)
+        origins.append(pJ)
+    if R is None:  # zero slots
+        return [], [], c.tool_rot, c.tool_pos
+    return axes, origins, _mm(R, c.tool_rot), _add(p, _mv(R, c.tool_pos))
+
+
+def _ldl_solve5(A, b, tiny=1e-12):
+    """Solve A y = b for symmetric positive definite 5x5 A (A[i][j], i >= j given) elementwise."""
+    n = len(b)
+    L = [[None] * n for _ in range(n)]
+    D, invD = [None] * n, [None] * n
+    for j in range(n):
+        d = A[j][j]
+        for k in range(j):
+            d = d - L[j][k] * L[j][k] * D[k]
+        D[j] = jnp.maximum(d, tiny)
+        invD[j] = recip(D[j])
+        for i in range(j + 1, n):
+            v = A[i][j]
+            for k in range(j):
+                v = v - L[i][k] * L[j][k] * D[k]
+            L[i][j] = v * invD[j]
+    z = list(b)
+    for i in range(n):
+        for k in range(i):
+            z[i] = z[i] - L[i][k] * z[k]
+    y = [z[i] * invD[i] for i in range(n)]
+    for i in reversed(range(n)):
+        for k in range(i + 1, n):
+            y[i] = y[i] - L[k][i] * y[k]
+    return y
+
+
+def dls_step(q: tuple, c: _SoAChain, t: _Targets, prm: IKParams) -> tuple:
+    """One DLS iteration on SoA joint arrays q (tuple of S lane arrays) -> new q (same layout)."""
+    if len(q) == 0:
+        return q
+    axes, origins, (tx, ty, tn), p_tool = _soa_fk(q, c)
+    wd = prm.dir_weight
+    # task error: position, and n_ee x n expressed on the tool's x, y axes
+    e = list(_sub(t.p, p_tool))
+    pos_err2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
+    e += [-_dot(ty, t.n) * wd, _dot(tx, t.n) * wd]
+    # clamp the task error's norm to max_err (a trust region for the linearisation)
+    e2 = pos_err2 + e[3] * e[3] + e[4] * e[4]
+    scale = jnp.minimum(1.0, prm.max_err * rsqrt(jnp.maximum(e2, 1e-12)))
+    e = [x * scale for x in e]
+    cols, z0 = [], []
+    gain = prm.null_gain * c.null_scale
+    for k in range(len(q)):
+        z = tuple(a * c.active[k] for a in axes[k])
+        jv = _cross(z, _sub(p_tool, origins[k]))
+        cols.append((*jv, _dot(tx, z) * wd, _dot(ty, z) * wd))
+        z0.append(gain * c.active[k] * (c.mid[k] - q[k]))
+    A = [[None] * 5 for _ in range(5)]
+    for i in range(5):
+        for j in range(i + 1):
+            acc = sum(col[i] * col[j] for col in cols)
+            A[i][j] = acc + prm.damping if i == j else acc
+    # null-space pull: dq = z0 + J^T (J J^T + l^2)^-1 (e - J z0)
+    rhs = [e[i] - sum(col[i] * zk for col, zk in zip(cols, z0, strict=True)) for i in range(5)]
+    y = _ldl_solve5(A, rhs)
+    new_q = []
+    for k in range(len(q)):
+        dq = z0[k] + sum(cols[k][i] * y[i] for i in range(5))
+        dq = jnp.clip(dq, -prm.max_step, prm.max_step)
+        new_q.append(wrap_angle(q[k] + dq, c.mid[k]))
+    return fused_outputs(*new_q)
+
+
+def _soa_errors(q: tuple, c: _SoAChain, t: _Targets):
+    """Squared position error [m^2], direction error 1 - n.n_ee, within-limits flag (SoA)."""
+    _, _, (_, _, tn), p_tool = _soa_fk(q, c)
+    ep = _sub(t.p, p_tool)
+    pos_err2 = _dot(ep, ep)
+    dir_err = 1.0 - _dot(tn, t.n)
+    within = jnp.ones(jnp.broadcast_shapes(pos_err2.shape, t.p[0].shape), bool)
+    for k in range(len(q)):
+        within = within & (q[k] >= c.lower[k]) & (q[k] <= c.upper[k])
+    return pos_err2, dir_err, within
+
+
+def _reseed(
+    q: tuple, c: _SoAChain, t: _Targets, prm: IKParams, u0: tuple, rnd: jax.Array, skip: jax.Array
+) -> tuple:
+    """Restart the lanes that are neither valid nor still converging inside the limits at
+    lower + (upper - lower) * frac(u0 + rnd * alpha_k) (a per-lane Kronecker sequence); a no-op
+    where `skip` (the last round). Returns (*q, pos_err2, dir_err, within) of the checked q."""
+    pos_err2, dir_err, within = _soa_errors(q, c, t)
+    conv = (pos_err2 <= prm.eps_p * prm.eps_p) & (dir_err <= prm.eps_n)
+    near = (pos_err2 <= prm.keep_p * prm.keep_p) & (dir_err <= prm.keep_n) & within
+    keep = (conv & within) | (near & ~conv) | skip
+    new_q = []
+    for k in range(len(q)):
+        u = u0[k] + rnd * _kronecker_alpha(k)
+        new_q.append(jnp.where(keep, q[k], _seed(u - jnp.floor(u), c, k)))
+    within_f = jnp.where(within, 1.0, 0.0).astype(pos_err2.dtype)
+    return fused_outputs(*new_q, pos_err2, dir_err, within_f)
+
+
+# Kronecker (additive golden-ratio-like) sequence offsets for re-seeding: frac(sqrt(prime)).
+_PRIMES = (2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37, 41, 43, 47, 53, 59, 61, 67, 71, 73, 79)
+
+
+def _kronecker_alpha(k: int) -> float:
+    p = _PRIMES[k % len(_PRIMES)] + 100 * (k // len(_PRIMES))
+    return float(np.sqrt(p) % 1.0)
+
+
+def _seed(u: jax.Array, c: _SoAChain, k: int) -> jax.Array:
+    return c.lower[k] + (c.upper[k] - c.lower[k]) * u
+
+
+# ----------------------------------------------------------------------------------------------
+# Final evaluation (batch-first, readable kinematics) and collision checks.
+
+
+def _collides(centres: jax.Array, radius: jax.Array, boxes: Boxes) -> jax.Array:
+    """True when any sphere (radius > 0) intersects an active box. centres [P,3], radius [P]."""
+    lo, hi = boxes.lo[None, :, :], boxes.hi[None, :, :]
+    c = centres[:, None, :]
+    d = jnp.maximum(jnp.maximum(lo - c, c - hi), 0.0)
+    d2 = jnp.sum(d * d, axis=-1)  # [P,K]
+    hit = (d2 < (radius * radius)[:, None]) & (radius[:, None] > 0) & boxes.mask[None, :]
+    return jnp.any(hit)
+
+
+def _lane_collision_free(chain: Chain, q: jax.Array, boxes: Boxes) -> jax.Array:
+    return ~_collides(kinematics.sphere_centres(chain, q), chain.sphere_radius, boxes)
+
+
+def _as_f32_chain(chain: Chain) -> Chain:
+    def conv(x):
+        x = jnp.asarray(x)
+        return x.astype(jnp.float32) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
+    return jax.tree.map(conv, chain)
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def solve(
+    chain: Chain,
+    target_pos: jax.Array,
+    target_dir: jax.Array,
+    key: jax.Array,
+    boxes: Boxes | None = None,
+    config: IKConfig = IKConfig(),  # noqa: B008 (frozen, hashable)
+    params: IKParams = IKParams(),  # noqa: B008
+) -> IKResult:
+    """Solve B position + tool-direction targets by batched DLS with restarts (jittable).
+
+    chain: one unbatched Chain shared by all targets, or a Chain with leading axis B.
+    target_pos [B,3] [m], target_dir [B,3] (normalised here); key: PRNG key for the starts.
+    boxes: None, shared Boxes [K], or per-target Boxes [B,K]. Returns the best restart per target.
+    """
+    chain = _as_f32_chain(chain)
+    if boxes is not None:
+        boxes = Boxes(
+            jnp.asarray(boxes.lo, jnp.float32),
+            jnp.asarray(boxes.hi, jnp.float32),
+            jnp.asarray(boxes.mask, bool),
+        )
+    target_pos = jnp.asarray(target_pos, jnp.float32)
+    target_dir = jnp.asarray(target_dir, jnp.float32)
+    target_dir = target_dir / jnp.maximum(
+        jnp.linalg.norm(target_dir, axis=-1, keepdims=True), 1e-12
+    )
+    B = target_pos.shape[0]
+    S = chain.num_slots
+    R = config.restarts
+    per_target = chain.lower.ndim == 2
+    c = _soa_chain(chain)
+    t = _Targets(
+        tuple(target_pos[:, i] for i in range(3)), tuple(target_dir[:, i] for i in range(3))
+    )
+
+    u0 = jax.random.uniform(key, (S, R, B), jnp.float32)
+    u0 = tuple(u0[k] for k in range(S))
+    q = tuple(_seed(u0[k], c, k) for k in range(S))
+    if S == 0:  # a fixed tool: only the check
+        pe2, dir_err, within = (jnp.broadcast_to(x, (R, B)) for x in _soa_errors(q, c, t))
+    else:
+        # Rounds of `every` fused DLS steps, each followed by one fused check + re-seed kernel
+        # (a no-op in the last round) that also returns the errors of the final q.
+        every = config.reseed_every if config.reseed_every > 0 else config.iterations
+        rounds = -(-config.iterations // every)  # iterations rounded up to whole rounds
+
+        def round_body(rnd, carry):
+            q = jax.lax.fori_loop(0, every, lambda i, q: dls_step(q, c, t, params), carry[:S])
+            rnd = rnd + 1
+            return _reseed(q, c, t, params, u0, rnd.astype(jnp.float32), rnd == rounds)
+
+        zeros = jnp.zeros((R, B), jnp.float32)
+        out = jax.lax.fori_loop(0, rounds, round_body, (*q, zeros, zeros, zeros))
+        q, (pe2, dir_err, within) = out[:S], out[S:]
+        within = within > 0.5
+    pos_err = jnp.sqrt(pe2)
+    q_lanes = jnp.stack(q, axis=-1) if S > 0 else jnp.zeros((R, B, 0), jnp.float32)
+    chain_axis = 0 if per_target else None
+    if boxes is None:
+        free = jnp.ones((R, B), bool)
+    else:
+        box_axis = None if boxes.mask.ndim == 1 else 0
+        f = jax.vmap(_lane_collision_free, in_axes=(chain_axis, 0, box_axis))  # over targets
+        f = jax.vmap(f, in_axes=(None, 0, None))  # over restarts
+        free = f(chain, q_lanes, boxes)
+    ok = (pos_err <= params.eps_p) & (dir_err <= params.eps_n) & within & free
+    err = jnp.maximum(pos_err / params.eps_p, dir_err / params.eps_n)
+    score = jnp.where(ok, -1.0, err + jnp.where(within & free, 0.0, 1e6))
+    best = jnp.argmin(score, axis=0)  # [B]
+
+    def pick(x):
+        return jnp.take_along_axis(x, best[None, :, *([None] * (x.ndim - 2))], axis=0)[0]
+
+    return IKResult(
+        q=pick(q_lanes),
+        pos_err=pick(pos_err),
+        dir_err=pick(dir_err),
+        within_limits=pick(within),
+        collision_free=pick(free),
+        reached=pick(ok),
+    )
+
+
+def _take(tree, idx):
+    return jax.tree.map(lambda x: x[idx], tree)
+
+
+def solve_two_stage(
+    chain: Chain,
+    target_pos: jax.Array,
+    target_dir: jax.Array,
+    key: jax.Array,
+    boxes: Boxes | None = None,
+    config: IKConfig = IKConfig(),  # noqa: B008
+    params: IKParams = IKParams(),  # noqa: B008
+) -> IKResult:
+    """`solve`, then re-solve the failed targets with config.stage2_restarts starts (host-side).
+
+    The failures are padded to a power-of-two batch (at least config.stage2_min_batch) so that
+    repeated calls reuse a few compiled shapes. Returns numpy-backed arrays.
+    """
+    k1, k2 = jax.random.split(key)
+    res = jax.device_get(solve(chain, target_pos, target_dir, k1, boxes, config, params))
+    fail = np.flatnonzero(~np.asarray(res.reached))
+    if fail.size == 0:
+        return res
+    m = max(config.stage2_min_batch, 1 << int(np.ceil(np.log2(fail.size))))
+    idx = np.concatenate([fail, np.full(m - fail.size, fail[0])])
+    per_target = np.ndim(chain.lower) == 2
+    ch2 = _take(chain, idx) if per_target else chain
+    bx2 = None
+    if boxes is not None:
+        bx2 = _take(boxes, idx) if np.ndim(boxes.mask) == 2 else boxes
+    cfg2 = dataclasses.replace(
+        config, restarts=config.stage2_restarts, iterations=config.stage2_iterations
+    )
+    tp, td = np.asarray(target_pos)[idx], np.asarray(target_dir)[idx]
+    res2 = jax.device_get(solve(ch2, tp, td, k2, bx2, cfg2, params))
+    res2 = _take(res2, slice(0, fail.size))
+
+    def err(r):
+        return np.maximum(np.asarray(r.pos_err) / eps_p, np.asarray(r.dir_err) / eps_n)
+
+    eps_p, eps_n = np.asarray(params.eps_p), np.asarray(params.eps_n)
+    better = np.asarray(res2.reached) | (err(res2) < _take(err(res), fail))
+
+    def merge(a, b):
+        a = np.array(a)
+        a[fail[better]] = np.asarray(b)[better]
+        return a
+
+    return jax.tree.map(merge, res, res2)
