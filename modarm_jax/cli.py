@@ -1,4 +1,4 @@
-"""The `modarm` command line: library listing, design checks and exports."""
+"""The `modarm` command line: library listing, design checks, exports and design search."""
 
 from __future__ import annotations
 
@@ -143,6 +143,65 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_search(args) -> int:
+    from modarm_jax.library import NMAX
+    from modarm_jax.render import render_targets
+    from modarm_jax.search import report_markdown, search
+    from modarm_jax.tasks import load_tasks
+
+    if args.method == "ddqn":
+        raise ModarmError(
+            "search: --method ddqn needs a trained Q-network, which the CLI cannot load yet; "
+            "use modarm_jax.search.search(..., method='ddqn', q_fn=network_q_fn(params))"
+        )
+    if args.budget is not None and args.budget < 1:
+        raise ModarmError(f"search: --budget must be >= 1, got {args.budget}")
+    if args.max_modules is not None and not 2 <= args.max_modules <= NMAX:
+        raise ModarmError(f"search: --max-modules must be in 2..{NMAX}, got {args.max_modules}")
+    lib = _library(args)
+    tasks = load_tasks(args.tasks)
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ModarmError(f"search: --out {out}: cannot create the folder ({e})") from None
+    res = search(
+        tasks,
+        lib,
+        method=args.method,
+        budget=args.budget,
+        key=args.seed,
+        top_k=args.top_k,
+        max_modules=args.max_modules,
+        progress=None if args.progress else False,
+    )
+    print(res)
+    design = lib.design(res.design)
+    from modarm_jax.compiler import export_mjcf, export_urdf
+
+    (out / "design.json").write_text(json.dumps(design.to_json(), indent=2) + "\n")
+    export_urdf(design, out / "arm.urdf")
+    export_mjcf(design, out / "arm.xml", obstacles=tasks.boxes(0))
+    (out / "result.json").write_text(json.dumps(res.to_json(), indent=2) + "\n")
+    info = render_targets(design, tasks, res.q, out) if not args.no_render else None
+    how = (
+        f"command: modarm search {args.tasks} --method {args.method} --budget "
+        f"{res.budget} --seed {args.seed}; library {lib.path}"
+    )
+    if info is not None:
+        how += f"; pictures target_<i>.png rendered with {info.backend}"
+        if info.note:
+            how += f" ({info.note})"
+    (out / "report.md").write_text(report_markdown(res, how=how))
+    written = ["design.json", "arm.urdf", "arm.xml", "result.json", "report.md"]
+    if info is not None:
+        written += [p.name for p in info.paths]
+        if info.backend == "none":
+            print(f"modarm: warning: no pictures ({info.note})", file=sys.stderr)
+    print(f"\nwrote {', '.join(written)} to {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="modarm", description="Design modular robot arms with JAX.")
     p.add_argument("--library", help="module library folder (default: the bundled library/)")
@@ -161,6 +220,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--mjcf")
     s.add_argument("--urdf")
     s.set_defaults(func=cmd_export)
+    s = sub.add_parser("search", help="search the best design for a task file")
+    s.add_argument("tasks", help="task JSON (see README)")
+    s.add_argument("--method", choices=["ga", "exhaustive", "random", "ddqn"], default="ga")
+    s.add_argument("--budget", type=int, help="distinct designs to evaluate (default per method)")
+    s.add_argument("--max-modules", type=int, help="longest design (default 15; exhaustive: "
+                   "the longest bound that fits the budget)")  # fmt: skip
+    s.add_argument("--top-k", type=int, default=5, help="runners-up to re-check and report")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--no-render", action="store_true", help="skip the target_<i>.png pictures")
+    s.add_argument("--no-progress", dest="progress", action="store_false",
+                   help="no progress bar on stderr")  # fmt: skip
+    s.set_defaults(func=cmd_search)
     return p
 
 

@@ -1,0 +1,987 @@
+"""Design search: exhaustive enumeration, random sampling, a genetic algorithm and a Q-guided beam
+search over module sequences, all scoring candidates through the batched device scorer
+`reach.reach_designs` (many designs x all tasks per call, batches padded to a few fixed sizes),
+never scoring a design twice, and re-checking the best designs with the exact two-stage
+`evaluate` for the reported result. Objective (paper): max_C sum_i F(C, T_i),
+F = 10 * reach - W_J * N_J(C) - W_M * M(C).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from modarm_jax.assembly import ModuleTables, module_tables
+from modarm_jax.errors import ModarmError
+from modarm_jax.evaluate import W_J, W_M, Evaluation, evaluate
+from modarm_jax.ik import Boxes, IKConfig, IKParams
+from modarm_jax.library import NMAX, Library, load_library
+from modarm_jax.reach import reach_designs
+from modarm_jax.tasks import CELL, GRID_SHAPE, TASK_SPACE_LO, Tasks, load_tasks
+
+__all__ = [
+    "METHODS",
+    "DEFAULT_BUDGET",
+    "SEARCH_IK",
+    "FINAL_IK",
+    "BATCH_SIZES",
+    "GAConfig",
+    "Candidate",
+    "TaskFailure",
+    "SearchResult",
+    "TaskFeatures",
+    "BeamResult",
+    "search",
+    "count_designs",
+    "enumerate_designs",
+    "random_design",
+    "beam_search",
+    "task_features",
+    "network_q_fn",
+    "pad_boxes",
+    "report_markdown",
+]
+
+METHODS = ("ga", "exhaustive", "random", "ddqn")
+DEFAULT_BUDGET = {"ga": 2000, "random": 2000, "exhaustive": 100_000, "ddqn": 256}
+# Search-time scorer (single stage) and the final exact check (stage 2 equal to stage 1, so the
+# two stages share one compilation).
+SEARCH_IK = IKConfig(iterations=64, restarts=8, reseed_every=6)
+FINAL_IK = IKConfig(iterations=64, restarts=8, stage2_restarts=8, stage2_iterations=64)
+BATCH_SIZES = (64, 256, 1024)  # design batch buckets of the device scorer
+_BOX_BUCKETS = (1, 4, 8, 16, 32, 64, 128, 256)
+
+
+@dataclasses.dataclass(frozen=True)
+class GAConfig:
+    """Genetic algorithm settings. population: designs per generation; elites: best designs
+    copied unchanged; tournament: tournament size of the parent selection; crossover_rate:
+    probability of a one-point crossover on the middle parts; mutation_rate: probability of one
+    mutation (insert / delete / replace a module) per child; max_stall: stop after this many
+    generations without a new (unscored) design; immigrants: share of a generation filled with
+    fresh random designs when too few children are new (keeps the budget in use).
+    shaping: selection only (the result is ranked by the true sum_i F): each unreached task adds
+    shaping * exp(-pos_err / shaping_scale [m] - dir_err / 0.5), so that designs that get close
+    to a target win tournaments over designs that are merely cheap (0 = pure sum_i F)."""
+
+    population: int = 32
+    elites: int = 2
+    tournament: int = 3
+    crossover_rate: float = 0.7
+    mutation_rate: float = 0.6
+    max_stall: int = 30
+    immigrants: float = 0.25
+    shaping: float = 4.0
+    shaping_scale: float = 0.1
+
+
+@dataclasses.dataclass(frozen=True)
+class Candidate:
+    """One evaluated design: names, score sum_i F (final evaluate), tasks reached, mass [kg],
+    actuated joints, and the score the search-time scorer gave it."""
+
+    names: tuple[str, ...]
+    score: float
+    num_reached: int
+    mass: float
+    num_joints: int
+    search_score: float
+
+    def to_json(self) -> dict:
+        return {
+            "modules": list(self.names),
+            "score": self.score,
+            "num_reached": self.num_reached,
+            "mass": self.mass,
+            "num_joints": self.num_joints,
+            "search_score": self.search_score,
+        }
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskFailure:
+    """Why task `task` is not reached. reason in {"out of reach", "blocked by obstacles",
+    "orientation", "joint limits", "target inside an obstacle", "trade-off"}."""
+
+    task: int
+    reason: str
+    detail: str
+
+
+@dataclasses.dataclass(frozen=True)
+class SearchResult:
+    """Outcome of a search. Per-task arrays [T]: reached, pos_err [m], dir_err (1 - n.n_ee),
+    within_limits, collision_free; q: per task the joint solution [N_J] [rad] (chain order =
+    MJCF/URDF joint order) of the best design; target_pos, target_dir [T,3], eps_p [m], eps_n."""
+
+    method: str
+    design: tuple[str, ...]
+    score: float
+    mass: float
+    num_joints: int
+    reached: np.ndarray
+    q: np.ndarray
+    pos_err: np.ndarray
+    dir_err: np.ndarray
+    within_limits: np.ndarray
+    collision_free: np.ndarray
+    target_pos: np.ndarray
+    target_dir: np.ndarray
+    eps_p: np.ndarray
+    eps_n: np.ndarray
+    runners_up: tuple[Candidate, ...]
+    failures: tuple[TaskFailure, ...]
+    num_evaluated: int
+    wall_time: float
+    interrupted: bool = False
+    budget: int = 0
+    max_modules: int = NMAX
+    seed: int | None = None
+    notes: tuple[str, ...] = ()
+
+    @property
+    def feasible(self) -> bool:
+        """True when the best design reaches every task."""
+        return bool(np.all(self.reached))
+
+    @property
+    def num_modules(self) -> int:
+        return len(self.design)
+
+    def __str__(self) -> str:
+        return _format_result(self)
+
+    def to_json(self) -> dict:
+        fail = {f.task: f for f in self.failures}
+        return {
+            "method": self.method,
+            "design": list(self.design),
+            "score": self.score,
+            "feasible": self.feasible,
+            "num_modules": self.num_modules,
+            "num_joints": self.num_joints,
+            "mass": self.mass,
+            "num_evaluated": self.num_evaluated,
+            "wall_time": self.wall_time,
+            "interrupted": self.interrupted,
+            "budget": self.budget,
+            "max_modules": self.max_modules,
+            "seed": self.seed,
+            "tasks": [
+                {
+                    "position": self.target_pos[t].tolist(),
+                    "direction": self.target_dir[t].tolist(),
+                    "eps_p": float(self.eps_p[t]),
+                    "eps_n": float(self.eps_n[t]),
+                    "reached": bool(self.reached[t]),
+                    "q": np.asarray(self.q[t]).tolist(),
+                    "pos_err": float(self.pos_err[t]),
+                    "dir_err": float(self.dir_err[t]),
+                    "within_limits": bool(self.within_limits[t]),
+                    "collision_free": bool(self.collision_free[t]),
+                    "failure": None
+                    if t not in fail
+                    else {"reason": fail[t].reason, "detail": fail[t].detail},
+                }
+                for t in range(len(self.reached))
+            ],
+            "runners_up": [c.to_json() for c in self.runners_up],
+            "notes": list(self.notes),
+        }
+
+
+# ------------------------------------------------------------------------------ task helpers
+
+
+def pad_boxes(tasks: Tasks, k: int | None = None) -> Tasks:
+    """Tasks with the obstacle axis padded (mask False) to k boxes (None: the next of
+    1, 4, 8, ..., 256), so that problems with a few more or fewer boxes share compilations."""
+    K = tasks.num_boxes
+    if k is None:
+        k = next((b for b in _BOX_BUCKETS if b >= K), K)
+    if k < K:
+        raise ModarmError(f"pad_boxes: k={k} is smaller than the {K} boxes of the tasks")
+    if k == K:
+        return tasks
+    pad = k - K
+
+    def grow(x, fill):
+        x = np.asarray(x)
+        widths = [(0, 0), (0, pad)] + [(0, 0)] * (x.ndim - 2)
+        return np.pad(x, widths, constant_values=fill)
+
+    return tasks.replace(
+        box_lo=grow(tasks.box_lo, 0.0),
+        box_hi=grow(tasks.box_hi, 0.0),
+        box_mask=grow(tasks.box_mask, False),
+    )
+
+
+def _take_tasks(tasks: Tasks, idx) -> Tasks:
+    return jax.tree.map(lambda x: np.asarray(x)[np.asarray(idx)], tasks)
+
+
+def _boxes(tasks: Tasks) -> Boxes:
+    return Boxes(
+        lo=jnp.asarray(tasks.box_lo, jnp.float32),
+        hi=jnp.asarray(tasks.box_hi, jnp.float32),
+        mask=jnp.asarray(tasks.box_mask),
+    )
+
+
+def _inside_obstacle(tasks: Tasks) -> np.ndarray:
+    p = np.asarray(tasks.position)[:, None]
+    lo, hi, m = (np.asarray(x) for x in (tasks.box_lo, tasks.box_hi, tasks.box_mask))
+    return np.any(np.all((p >= lo) & (p <= hi), axis=-1) & m, axis=-1)
+
+
+@struct.dataclass
+class TaskFeatures:
+    """What a Q-network sees of the tasks: task [T,6] (target position [m], unit direction)
+    and occupancy [T,8,8,4] bool (grid cells overlapped by an obstacle box)."""
+
+    task: jax.Array
+    occupancy: jax.Array
+
+
+def task_features(tasks: Tasks) -> TaskFeatures:
+    """Task features of every task (occupancy grid cells over [-1,1]x[-1,1]x[0,1] m, 0.25 m)."""
+    T = len(tasks)
+    idx = np.stack(np.meshgrid(*(np.arange(n) for n in GRID_SHAPE), indexing="ij"), -1)
+    c_lo = TASK_SPACE_LO + idx * CELL  # [8,8,4,3]
+    c_hi = c_lo + CELL
+    lo, hi, m = (np.asarray(x) for x in (tasks.box_lo, tasks.box_hi, tasks.box_mask))
+    tol = 1e-9
+    over = np.all(
+        (lo[:, :, None, None, None] < c_hi - tol) & (hi[:, :, None, None, None] > c_lo + tol), -1
+    )  # [T,K,8,8,4]
+    occ = np.any(over & m[:, :, None, None, None], axis=1)
+    task = np.concatenate([np.asarray(tasks.position), np.asarray(tasks.direction)], -1)
+    return TaskFeatures(
+        task=jnp.asarray(task.reshape(T, 6), jnp.float32), occupancy=jnp.asarray(occ)
+    )
+
+
+# ------------------------------------------------------------------------------ design spaces
+
+
+class _Sets(NamedTuple):
+    bases: tuple[str, ...]
+    middles: tuple[str, ...]
+    ends: tuple[str, ...]
+
+
+def _sets(library: Library) -> _Sets:
+    return _Sets(
+        bases=tuple(m.name for m in library.modules if m.kind == "base"),
+        middles=tuple(m.name for m in library.modules if m.kind != "base" and not m.end_effector),
+        ends=tuple(m.name for m in library.modules if m.kind != "base" and m.end_effector),
+    )
+
+
+def count_designs(library: Library, max_modules: int) -> int:
+    """Number of valid complete designs with 2..max_modules modules (base, middles, end)."""
+    s = _sets(library)
+    return len(s.bases) * len(s.ends) * sum(len(s.middles) ** k for k in range(max_modules - 1))
+
+
+def enumerate_designs(library: Library, max_modules: int) -> Iterator[tuple[str, ...]]:
+    """Every valid complete design up to max_modules modules, shortest first."""
+    s = _sets(library)
+    for k in range(max_modules - 1):
+        for base in s.bases:
+            for mid in itertools.product(s.middles, repeat=k):
+                for end in s.ends:
+                    yield (base, *mid, end)
+
+
+def random_design(rng: np.random.Generator, library: Library, max_modules: int) -> tuple[str, ...]:
+    """A uniformly random valid design: length uniform in 2..max_modules, modules uniform."""
+    return _random_design(rng, _sets(library), max_modules)
+
+
+def _random_design(rng, s: _Sets, max_modules: int) -> tuple[str, ...]:
+    k = int(rng.integers(0, max_modules - 1)) if s.middles else 0
+    mids = [s.middles[i] for i in rng.integers(0, max(1, len(s.middles)), size=k)]
+    return (s.bases[rng.integers(len(s.bases))], *mids, s.ends[rng.integers(len(s.ends))])
+
+
+# ------------------------------------------------------------------------------ batched scorer
+
+
+class _Entry(NamedTuple):
+    total: float
+    reached: np.ndarray  # [T]
+    pos_err: np.ndarray  # [T] [m]
+    dir_err: np.ndarray  # [T]
+
+
+@dataclasses.dataclass
+class _Scorer:
+    """Host-side cache around reach_designs (names -> sum_i F); counts unique evaluations."""
+
+    tables: ModuleTables
+    index: dict
+    pos: jax.Array
+    dirs: jax.Array
+    boxes: Boxes
+    params: IKParams
+    config: IKConfig
+    key: jax.Array
+    w_j: float
+    w_m: float
+    batch_sizes: tuple[int, ...]
+    budget: int
+    cache: dict = dataclasses.field(default_factory=dict)
+    calls: int = 0
+    bar: object = None
+
+    @property
+    def remaining(self) -> int:
+        return self.budget - len(self.cache)
+
+
+def _score(sc: _Scorer, designs: Iterable[tuple[str, ...]]) -> int:
+    """Score the designs not yet in the cache (up to the remaining budget); returns how many."""
+    new = [d for d in dict.fromkeys(designs) if d not in sc.cache][: max(0, sc.remaining)]
+    chunk = max(sc.batch_sizes)
+    for s in range(0, len(new), chunk):
+        _score_batch(sc, new[s : s + chunk])
+    return len(new)
+
+
+def _score_batch(sc: _Scorer, names: list[tuple[str, ...]]) -> None:
+    n = len(names)
+    B = next(b for b in sorted(sc.batch_sizes) if b >= n)
+    idx = np.full((B, NMAX), -1, np.int32)
+    for i, d in enumerate(names):
+        idx[i, : len(d)] = [sc.index[x] for x in d]
+    idx[n:] = idx[0]
+    key = jax.random.fold_in(sc.key, sc.calls)
+    sc.calls += 1
+    res = reach_designs(
+        sc.tables, jnp.asarray(idx), sc.pos, sc.dirs, sc.boxes, key,
+        config=sc.config, params=sc.params, w_j=sc.w_j, w_m=sc.w_m,
+    )  # fmt: skip
+    out = jax.device_get((res.reached, res.pos_err, res.dir_err, res.score))
+    reached, pos_err, dir_err, score = (np.asarray(x) for x in out)
+    for i, d in enumerate(names):
+        sc.cache[d] = _Entry(float(score[i].sum()), reached[i], pos_err[i], dir_err[i])
+    if sc.bar is not None:
+        sc.bar.update(n)
+
+
+def _ranked(sc: _Scorer) -> list[tuple[tuple[str, ...], _Entry]]:
+    return sorted(sc.cache.items(), key=lambda kv: (-kv[1].total, len(kv[0]), kv[0]))
+
+
+# ------------------------------------------------------------------------------ drivers
+
+
+def _run_exhaustive(sc: _Scorer, library: Library, max_modules: int, rng) -> None:
+    chunk = max(sc.batch_sizes)
+    it = enumerate_designs(library, max_modules)
+    while sc.remaining > 0:
+        batch = list(itertools.islice(it, min(chunk, sc.remaining)))
+        if not batch:
+            return
+        _score(sc, batch)
+
+
+def _run_random(sc: _Scorer, library: Library, max_modules: int, rng) -> None:
+    s = _sets(library)
+    chunk = max(sc.batch_sizes)
+    attempts = 0
+    while sc.remaining > 0 and attempts < 50 * sc.budget + 1000:
+        want = min(chunk, sc.remaining)
+        batch: dict = {}
+        while len(batch) < want and attempts < 50 * sc.budget + 1000:
+            attempts += 1
+            d = _random_design(rng, s, max_modules)
+            if d not in sc.cache:
+                batch[d] = None
+        if not batch:
+            return
+        _score(sc, batch)
+
+
+def _mutate(rng, d: tuple[str, ...], s: _Sets, max_modules: int) -> tuple[str, ...]:
+    base, mids, end = d[0], list(d[1:-1]), d[-1]
+    ops = ["replace"]
+    if s.middles and len(d) < max_modules:
+        ops.append("insert")
+    if mids:
+        ops.append("delete")
+    op = ops[rng.integers(len(ops))]
+    if op == "insert":
+        mids.insert(int(rng.integers(len(mids) + 1)), s.middles[rng.integers(len(s.middles))])
+    elif op == "delete":
+        del mids[int(rng.integers(len(mids)))]
+    else:
+        p = int(rng.integers(len(d)))
+        if p == 0:
+            base = s.bases[rng.integers(len(s.bases))]
+        elif p == len(d) - 1:
+            end = s.ends[rng.integers(len(s.ends))]
+        else:
+            mids[p - 1] = s.middles[rng.integers(len(s.middles))]
+    return (base, *mids, end)
+
+
+def _crossover(rng, a: tuple[str, ...], b: tuple[str, ...], max_modules: int) -> tuple[str, ...]:
+    """One-point crossover on the middle parts: a's base and middles up to a cut, then b's
+    middles from a cut and b's end-effector (length capped at max_modules)."""
+    ma, mb = a[1:-1], b[1:-1]
+    i = int(rng.integers(len(ma) + 1))
+    j = int(rng.integers(len(mb) + 1))
+    mids = (ma[:i] + mb[j:])[: max_modules - 2]
+    return (a[0], *mids, b[-1])
+
+
+def _run_ga(sc: _Scorer, library: Library, max_modules: int, rng, cfg: GAConfig) -> None:
+    s = _sets(library)
+    P = max(2, cfg.population)
+    pop: list = []
+    tries = 0
+    while len(pop) < min(P, sc.remaining) and tries < 100 * P:
+        tries += 1
+        d = _random_design(rng, s, max_modules)
+        if d not in pop:
+            pop.append(d)
+    _score(sc, pop)
+    pop = [d for d in pop if d in sc.cache]
+
+    def fit(d):
+        e = sc.cache[d]
+        bonus = np.exp(-e.pos_err / cfg.shaping_scale - e.dir_err / 0.5) * ~e.reached
+        return e.total + cfg.shaping * float(bonus.sum())
+
+    def tournament():
+        k = rng.integers(0, len(pop), size=min(cfg.tournament, len(pop)))
+        return max((pop[i] for i in k), key=fit)
+
+    stall = 0
+    while sc.remaining > 0 and stall < cfg.max_stall and pop:
+        ranked = sorted(pop, key=lambda d: (-fit(d), len(d), d))
+        elites = ranked[: cfg.elites]
+        children: list = []
+        for _ in range(10 * P):
+            if len(children) >= P - len(elites):
+                break
+            a = tournament()
+            c = (
+                _crossover(rng, a, tournament(), max_modules)
+                if rng.random() < cfg.crossover_rate
+                else a
+            )
+            if rng.random() < cfg.mutation_rate or c in sc.cache:
+                c = _mutate(rng, c, s, max_modules)
+            children.append(c)
+        n_new = _score(sc, children)
+        want = int(np.ceil(cfg.immigrants * P))
+        if n_new < want and sc.remaining > 0:  # converged: add fresh random designs
+            imm: dict = {}
+            for _ in range(50 * P):
+                if len(imm) >= want - n_new:
+                    break
+                d = _random_design(rng, s, max_modules)
+                if d not in sc.cache:
+                    imm[d] = None
+            n_new += _score(sc, imm)
+            children += list(imm)
+        stall = 0 if n_new else stall + 1
+        children = [c for c in children if c in sc.cache]
+        pop = elites + children
+        if len(pop) < P:  # keep the population size with the next best designs
+            extra = [d for d in ranked if d not in pop][: P - len(pop)]
+            pop += extra
+
+
+# ------------------------------------------------------------------------------ Q-guided beam
+
+
+class BeamResult(NamedTuple):
+    """Complete designs found by the beam search: modules [C,Nmax] int32 (-1 padded), value [C]
+    (the Q-value of the action that completed each design), best first."""
+
+    modules: np.ndarray
+    value: np.ndarray
+
+
+QFn = Callable[[jax.Array, TaskFeatures], jax.Array]
+
+
+def beam_search(
+    q_fn: QFn,
+    tables: ModuleTables,
+    tasks: Tasks | TaskFeatures,
+    beam_width: int = 8,
+    max_modules: int = NMAX,
+    max_candidates: int | None = None,
+) -> BeamResult:
+    """Q-guided beam search over partial designs.
+
+    q_fn(partial_modules [B,Nmax] int32 (-1 padded), features: TaskFeatures) -> Q [B,M]: the
+    value of appending each module (for several tasks, e.g. the mean Q over them). B is always
+    beam_width (padded with copies), so a jitted q_fn compiles once. Each step expands every
+    partial design in the beam by every valid module (base first, then non-bases; at the last
+    slot only end-effectors); children ending in an end-effector are complete candidates, the
+    best beam_width incomplete children (by Q) form the next beam. Returns up to
+    max_candidates complete designs sorted by Q."""
+    if beam_width < 1:
+        raise ModarmError(f"beam_search: beam_width must be >= 1, got {beam_width}")
+    feats = tasks if isinstance(tasks, TaskFeatures) else task_features(tasks)
+    is_base = np.asarray(tables.is_base)
+    is_end = np.asarray(tables.is_end_effector)
+    M = is_base.shape[0]
+    beam = [((), 0.0)]
+    done: dict[tuple[int, ...], float] = {}
+    for depth in range(max_modules):
+        if not beam:
+            break
+        part = np.full((beam_width, NMAX), -1, np.int32)
+        for i, (d, _) in enumerate(beam):
+            part[i, : len(d)] = d
+        part[len(beam) :] = part[0]
+        q = np.asarray(q_fn(jnp.asarray(part), feats), dtype=np.float64)
+        if q.shape != (beam_width, M):
+            raise ModarmError(
+                f"beam_search: q_fn returned shape {q.shape}, expected {(beam_width, M)}"
+            )
+        kids = []
+        for i, (d, _) in enumerate(beam):
+            if depth == 0:
+                mask = is_base
+            elif depth == max_modules - 1:
+                mask = ~is_base & is_end
+            else:
+                mask = ~is_base
+            for a in np.flatnonzero(mask):
+                child = (*d, int(a))
+                if is_end[a]:
+                    done[child] = max(done.get(child, -np.inf), float(q[i, a]))
+                else:
+                    kids.append((child, float(q[i, a])))
+        kids.sort(key=lambda kv: (-kv[1], kv[0]))
+        beam = kids[:beam_width]
+    items = sorted(done.items(), key=lambda kv: (-kv[1], kv[0]))[:max_candidates]
+    mods = np.full((len(items), NMAX), -1, np.int32)
+    for i, (d, _) in enumerate(items):
+        mods[i, : len(d)] = d
+    return BeamResult(modules=mods, value=np.array([v for _, v in items]))
+
+
+def network_q_fn(params, network=None) -> QFn:
+    """q_fn for beam_search from trained QNetwork parameters: Q averaged over the tasks."""
+    from modarm_jax.networks import network_from_params
+
+    net = network_from_params(params) if network is None else network
+
+    @jax.jit
+    def q_fn(partial: jax.Array, feats: TaskFeatures) -> jax.Array:
+        B, T = partial.shape[0], feats.task.shape[0]
+        c = jnp.broadcast_to(partial[:, None, :], (B, T, partial.shape[-1]))
+        t = jnp.broadcast_to(feats.task[None], (B, T, 6))
+        o = jnp.broadcast_to(feats.occupancy[None], (B, T, *feats.occupancy.shape[1:]))
+        return jnp.mean(net.apply(params, c, t, o), axis=1)
+
+    return q_fn
+
+
+def _run_ddqn(
+    sc: _Scorer, library: Library, max_modules: int, feats, q_fn, beam_width: int
+) -> None:
+    res = beam_search(q_fn, sc.tables, feats, beam_width, max_modules, max_candidates=sc.budget)
+    names = [tuple(library.names[i] for i in row if i >= 0) for row in res.modules]
+    _score(sc, names)
+
+
+# ------------------------------------------------------------------------------ diagnosis
+
+
+def _diagnose(
+    library: Library,
+    cands: list[tuple[str, ...]],
+    tasks: Tasks,
+    failed: list[int],
+    sc: _Scorer,
+    key: jax.Array,
+    cfg: IKConfig,
+    w_j: float,
+    w_m: float,
+) -> list[TaskFailure]:
+    out: dict[int, TaskFailure] = {}
+    inside = _inside_obstacle(tasks)
+    eps_p, eps_n = np.asarray(tasks.eps_p), np.asarray(tasks.eps_n)
+    rest = []
+    for t in failed:
+        others = [d for d, e in sc.cache.items() if e.reached[t]]
+        if inside[t]:
+            out[t] = TaskFailure(
+                t, "target inside an obstacle", "the target point lies in an obstacle box"
+            )
+        elif others:
+            best = max(others, key=lambda d: sc.cache[d].total)
+            out[t] = TaskFailure(
+                t, "trade-off",
+                f"reached by {len(others)} searched design(s) (e.g. {' -> '.join(best)}) that miss "
+                "other tasks; no searched design reaches them all",
+            )  # fmt: skip
+        else:
+            rest.append(t)
+    if rest:
+        sub = _take_tasks(tasks, rest)
+        free = sub.replace(box_mask=np.zeros_like(np.asarray(sub.box_mask)))
+        k1, k2 = jax.random.split(key)
+        e_free = evaluate(library, cands, free, key=k1, ik_config=cfg, w_j=w_j, w_m=w_m)
+        e_pos = evaluate(
+            library, cands, free.replace(eps_n=np.full(len(rest), 2.0)), key=k2, ik_config=cfg,
+            ik_params=IKParams(dir_weight=0.0), w_j=w_j, w_m=w_m,
+        )  # fmt: skip
+        for j, t in enumerate(rest):
+            pe_ok = e_free.pos_err[:, j] <= eps_p[t]
+            de_ok = e_free.dir_err[:, j] <= eps_n[t]
+            closest = min(
+                float(e_pos.pos_err[:, j].min()),
+                float(min(e.pos_err[t] for e in sc.cache.values())) if sc.cache else np.inf,
+            )
+            if e_free.reached[:, j].any():
+                d = cands[int(np.argmax(e_free.reached[:, j]))]
+                out[t] = TaskFailure(
+                    t, "blocked by obstacles",
+                    f"{' -> '.join(d)} reaches it without the obstacles, no design with them",
+                )  # fmt: skip
+            elif (pe_ok & de_ok & ~e_free.within_limits[:, j]).any():
+                out[t] = TaskFailure(t, "joint limits", "pose met only outside the joint limits")
+            elif e_pos.reached[:, j].any():
+                best_dir = float(e_free.dir_err[pe_ok, j].min()) if pe_ok.any() else float("nan")
+                out[t] = TaskFailure(
+                    t, "orientation",
+                    f"position within eps_p, but no tool direction within eps_n={eps_n[t]:g} "
+                    f"(best 1 - n.n_ee {best_dir:.3f} at the position)",
+                )  # fmt: skip
+            elif (e_pos.pos_err[:, j] <= eps_p[t]).any():
+                out[t] = TaskFailure(
+                    t, "joint limits", "position met only outside the joint limits"
+                )
+            else:
+                out[t] = TaskFailure(
+                    t, "out of reach",
+                    f"closest approach {closest:.3f} m > eps_p {eps_p[t]:g} m, even without "
+                    "obstacles and tool direction",
+                )  # fmt: skip
+    return [out[t] for t in sorted(out)]
+
+
+# ------------------------------------------------------------------------------ search
+
+
+def _check_int(name: str, value, lo: int, hi: int | None = None) -> int:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | np.integer)
+        or value < lo
+        or (hi is not None and value > hi)
+    ):
+        rng = f">= {lo}" if hi is None else f"in {lo}..{hi}"
+        raise ModarmError(f"search: {name} must be an integer {rng}, got {value!r}")
+    return int(value)
+
+
+def search(
+    tasks: Tasks | str | Path,
+    library: Library | str | Path | None = None,
+    method: str = "ga",
+    budget: int | None = None,
+    key: jax.Array | int | None = None,
+    top_k: int = 5,
+    max_modules: int | None = None,
+    w_j: float = W_J,
+    w_m: float = W_M,
+    ik_config: IKConfig = SEARCH_IK,
+    final_config: IKConfig = FINAL_IK,
+    batch_sizes: Sequence[int] = BATCH_SIZES,
+    ga: GAConfig = GAConfig(),  # noqa: B008 (frozen)
+    q_fn: QFn | None = None,
+    beam_width: int = 16,
+    progress: bool | None = None,
+) -> SearchResult:
+    """Search the design that maximises sum_i F(C, T_i) over the tasks.
+
+    tasks: Tasks or a task file; library: Library, folder, or None (bundled library).
+    method: "exhaustive" (every valid design up to max_modules, refused with a ModarmError when
+    that is more than the budget; max_modules None: the longest bound that fits), "random",
+    "ga" (genetic algorithm, see GAConfig) or "ddqn" (Q-guided beam search; needs q_fn, see
+    beam_search). budget: number of distinct designs the device scorer may evaluate (None: the
+    method's DEFAULT_BUDGET). key: PRNG key or int seed. top_k: runners-up re-checked and
+    reported. max_modules: longest design (2..15; None: 15). w_j [1/joint], w_m [1/kg]: cost
+    weights. ik_config: the search-time IK; final_config: the two-stage IK of the final check.
+    batch_sizes: design batch buckets of the scorer (each compiles once). progress: a tqdm bar
+    on stderr (None: when the budget is at least 500). Ctrl-C returns the best design so far
+    (interrupted=True).
+    """
+    t0 = time.perf_counter()
+    if method not in METHODS:
+        raise ModarmError(f"search: method must be one of {', '.join(METHODS)}, got {method!r}")
+    if not isinstance(tasks, Tasks):
+        tasks = load_tasks(tasks)
+    if library is None:
+        from modarm_jax.api import default_library_path
+
+        library = default_library_path()
+    if not isinstance(library, Library):
+        library = load_library(library)
+    budget = DEFAULT_BUDGET[method] if budget is None else _check_int("budget", budget, 1)
+    top_k = _check_int("top_k", top_k, 0)
+    batch_sizes = tuple(_check_int("batch_sizes", int(b), 1) for b in batch_sizes) or BATCH_SIZES
+    notes: list[str] = []
+    if method == "exhaustive" and max_modules is None:
+        fits = [n for n in range(2, NMAX + 1) if count_designs(library, n) <= budget]
+        if not fits:
+            raise ModarmError(
+                f"search: exhaustive: even the {count_designs(library, 2)} designs of 2 modules "
+                f"exceed the budget {budget}"
+            )
+        max_modules = fits[-1]
+        notes.append(f"exhaustive bound max_modules={max_modules} (largest that fits the budget)")
+    max_modules = NMAX if max_modules is None else _check_int("max_modules", max_modules, 2, NMAX)
+    if method == "exhaustive":
+        n = count_designs(library, max_modules)
+        if n > budget:
+            raise ModarmError(
+                f"search: exhaustive: {n} designs of up to {max_modules} modules exceed the budget "
+                f"{budget}; lower max_modules or raise the budget"
+            )
+    if method == "ddqn" and q_fn is None:
+        raise ModarmError(
+            "search: method 'ddqn' needs q_fn (a trained Q-network, see network_q_fn)"
+        )
+    if isinstance(key, int | np.integer):
+        seed: int | None = int(key)
+        key = jax.random.PRNGKey(seed)
+    elif key is None:
+        seed, key = 0, jax.random.PRNGKey(0)
+    else:
+        seed = None
+    k_search, k_final, k_diag, k_rng = jax.random.split(key, 4)
+    rng = np.random.default_rng(np.asarray(jax.random.randint(k_rng, (2,), 0, 2**31 - 1)))
+
+    ptasks = pad_boxes(tasks)
+    eps_p, eps_n = np.asarray(tasks.eps_p), np.asarray(tasks.eps_n)
+    if np.ptp(eps_p) > 0 or np.ptp(eps_n) > 0:
+        notes.append("tasks have different tolerances: the search scorer uses the strictest")
+    sc = _Scorer(
+        tables=module_tables(library),
+        index={n: i for i, n in enumerate(library.names)},
+        pos=jnp.asarray(ptasks.position, jnp.float32),
+        dirs=jnp.asarray(ptasks.direction, jnp.float32),
+        boxes=_boxes(ptasks),
+        params=IKParams(eps_p=float(eps_p.min()), eps_n=float(eps_n.min())),
+        config=ik_config,
+        key=k_search,
+        w_j=float(w_j),
+        w_m=float(w_m),
+        batch_sizes=batch_sizes,
+        budget=budget,
+    )
+    show = budget >= 500 if progress is None else progress
+    if show:
+        from tqdm.auto import tqdm
+
+        total = count_designs(library, max_modules) if method == "exhaustive" else budget
+        sc.bar = tqdm(
+            total=total, desc=f"search {method}", unit="design", file=sys.stderr, leave=False
+        )
+    interrupted = False
+    try:
+        if method == "exhaustive":
+            _run_exhaustive(sc, library, max_modules, rng)
+        elif method == "random":
+            _run_random(sc, library, max_modules, rng)
+        elif method == "ga":
+            _run_ga(sc, library, max_modules, rng, ga)
+        else:
+            _run_ddqn(sc, library, max_modules, task_features(tasks), q_fn, beam_width)
+    except KeyboardInterrupt:
+        interrupted = True
+        if not sc.cache:
+            raise
+        notes.append("interrupted (Ctrl-C): best design found so far")
+    finally:
+        if sc.bar is not None:
+            sc.bar.close()
+    if not sc.cache:
+        raise ModarmError(f"search: {method} evaluated no design")
+
+    ranked = _ranked(sc)
+    cands = [d for d, _ in ranked[: top_k + 1]]
+    ev = evaluate(library, cands, ptasks, key=k_final, ik_config=final_config, w_j=w_j, w_m=w_m)
+    order = sorted(
+        range(len(cands)),
+        key=lambda i: (-ev.total_score[i], -sc.cache[cands[i]].total, len(cands[i]), cands[i]),
+    )
+    b = order[0]
+    best = ev.designs[b]
+    failed = [int(t) for t in np.flatnonzero(~ev.reached[b])]
+    failures = []
+    if failed:  # diagnose with the top designs plus the closest design of each failed task
+        closest = [min(sc.cache, key=lambda d: (sc.cache[d].pos_err[t], d)) for t in failed]  # noqa: B023
+        diag = list(dict.fromkeys(cands + closest))
+        failures = _diagnose(library, diag, ptasks, failed, sc, k_diag, final_config, w_j, w_m)
+    return SearchResult(
+        method=method,
+        design=best.names,
+        score=float(ev.total_score[b]),
+        mass=best.mass,
+        num_joints=best.num_joints,
+        reached=ev.reached[b].copy(),
+        q=np.stack([ev.joint_solution(b, t) for t in range(len(tasks))]),
+        pos_err=ev.pos_err[b].copy(),
+        dir_err=ev.dir_err[b].copy(),
+        within_limits=ev.within_limits[b].copy(),
+        collision_free=ev.collision_free[b].copy(),
+        target_pos=np.asarray(tasks.position, dtype=np.float64),
+        target_dir=np.asarray(tasks.direction, dtype=np.float64),
+        eps_p=eps_p.astype(np.float64),
+        eps_n=eps_n.astype(np.float64),
+        runners_up=tuple(_candidate(ev, i, sc.cache[cands[i]].total) for i in order[1:]),
+        failures=tuple(failures),
+        num_evaluated=len(sc.cache),
+        wall_time=time.perf_counter() - t0,
+        interrupted=interrupted,
+        budget=budget,
+        max_modules=max_modules,
+        seed=seed,
+        notes=tuple(notes),
+    )
+
+
+def _candidate(ev: Evaluation, i: int, search_score: float) -> Candidate:
+    d = ev.designs[i]
+    return Candidate(
+        names=d.names,
+        score=float(ev.total_score[i]),
+        num_reached=int(ev.reached[i].sum()),
+        mass=d.mass,
+        num_joints=d.num_joints,
+        search_score=search_score,
+    )
+
+
+# ------------------------------------------------------------------------------ formatting
+
+
+def _table(rows, sep: str = "  ", md: bool = False) -> str:
+    widths = [max(len(str(r[i])) for r in rows) for i in range(len(rows[0]))]
+    lines = []
+    for k, r in enumerate(rows):
+        cells = [str(c).ljust(w) for c, w in zip(r, widths, strict=True)]
+        lines.append(("| " + " | ".join(cells) + " |") if md else sep.join(cells).rstrip())
+        if k == 0:
+            dash = ["-" * w for w in widths]
+            lines.append(("| " + " | ".join(dash) + " |") if md else sep.join(dash))
+    return "\n".join(lines)
+
+
+def _task_rows(r: SearchResult) -> list[tuple]:
+    fail = {f.task: f for f in r.failures}
+    rows = [
+        (
+            "task",
+            "target [m]",
+            "direction",
+            "reached",
+            "pos err [mm]",
+            "dir err",
+            "q [deg]",
+            "reason",
+        )
+    ]
+    for t in range(len(r.reached)):
+        rows.append(
+            (
+                str(t),
+                "(" + ", ".join(f"{x:+.3f}" for x in r.target_pos[t]) + ")",
+                "(" + ", ".join(f"{x:+.2f}" for x in r.target_dir[t]) + ")",
+                "yes" if r.reached[t] else "NO",
+                f"{1000 * r.pos_err[t]:.1f}",
+                f"{r.dir_err[t]:.4f}",
+                " ".join(f"{x:+.0f}" for x in np.degrees(r.q[t])),
+                f"{fail[t].reason}: {fail[t].detail}" if t in fail else "",
+            )
+        )
+    return rows
+
+
+def _runner_rows(r: SearchResult) -> list[tuple]:
+    rows = [("rank", "score", "reached", "modules", "joints", "mass [kg]", "design")]
+    everyone = [Candidate(r.design, r.score, int(r.reached.sum()), r.mass, r.num_joints, np.nan)]
+    for i, c in enumerate(everyone + list(r.runners_up)):
+        rows.append(
+            (str(i + 1), f"{c.score:.3f}", f"{c.num_reached}/{len(r.reached)}", str(len(c.names)),
+             str(c.num_joints), f"{c.mass:.3f}", " -> ".join(c.names))
+        )  # fmt: skip
+    return rows
+
+
+def _summary(r: SearchResult) -> str:
+    flag = " (INTERRUPTED: best so far)" if r.interrupted else ""
+    return (
+        f"method {r.method}: {r.num_evaluated} designs evaluated in {r.wall_time:.1f} s{flag}\n"
+        f"best design: {' -> '.join(r.design)}\n"
+        f"modules {r.num_modules}, actuated joints {r.num_joints}, mass {r.mass:.3f} kg\n"
+        f"score sum_i F(C,T_i) = {r.score:.3f}; reached {int(r.reached.sum())}/{len(r.reached)} "
+        f"tasks; feasible: {'yes' if r.feasible else 'NO'}"
+    )
+
+
+def _format_result(r: SearchResult) -> str:
+    parts = [_summary(r), _table(_task_rows(r))]
+    if r.runners_up:
+        parts.append("top designs (final two-stage check):\n" + _table(_runner_rows(r)))
+    parts += list(r.notes)
+    return "\n\n".join(parts)
+
+
+def report_markdown(r: SearchResult, how: str = "") -> str:
+    """A Markdown report: summary, per-task rows, runners-up and how the result was obtained."""
+    fj = r.to_json()
+    lines = [
+        "# Design search report",
+        "",
+        "```",
+        _summary(r),
+        "```",
+        "",
+        "## Tasks",
+        "",
+        _table(_task_rows(r), md=True),
+        "",
+        "## Top designs",
+        "",
+        _table(_runner_rows(r), md=True),
+        "",
+        "## How it was obtained",
+        "",
+        f"- method `{r.method}`, budget {r.budget} designs, max_modules {r.max_modules}, "
+        f"seed {fj['seed']}; {r.num_evaluated} distinct designs scored by the batched device "
+        "IK (`reach_designs`), the best "
+        f"{len(r.runners_up) + 1} re-checked by the two-stage `evaluate` (reported numbers).",
+        "- objective: max sum_i F(C, T_i), F = 10 * reach - 0.1 * N_J - 0.1 * M [kg] "
+        "(reach: position within eps_p, 1 - n.n_ee within eps_n, joint limits, no collision).",
+        "- q is in the joint order of `arm.urdf` / `arm.xml` (chain order).",
+    ]
+    lines += [f"- {n}" for n in r.notes]
+    if how:
+        lines.append(f"- {how}")
+    return "\n".join(lines) + "\n"
