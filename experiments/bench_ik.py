@@ -127,7 +127,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "ik_bench.json"))
     args = ap.parse_args()
-    config = ik.IKConfig()
+    config = ik.IKConfig(floor=False)  # synthetic chains have no collision geometry
     params = ik.IKParams(eps_p=EPS_P, eps_n=EPS_N)
     batches = [1, 256] if args.quick else [1, 256, 4096, 16384]
     repeats = 1 if args.quick else args.repeats

@@ -36,7 +36,8 @@ class IKConfig:
     iterations: DLS iterations per lane (rounded up to a multiple of reseed_every); restarts:
     parallel starts per target; reseed_every: lanes that are neither a valid solution nor still
     converging inside the limits get a fresh start every this many iterations (0: never).
-    stage2_*: used by solve_two_stage for the targets the first stage failed.
+    stage2_*: used by solve_two_stage for the targets the first stage failed. floor: the plane
+    z = 0 is an obstacle for every collision sphere moved by a joint.
     """
 
     iterations: int = 96
@@ -45,6 +46,7 @@ class IKConfig:
     stage2_restarts: int = 8
     stage2_iterations: int = 48
     stage2_min_batch: int = 64
+    floor: bool = True
 
 
 @struct.dataclass
@@ -301,8 +303,17 @@ def _collides(centres: jax.Array, radius: jax.Array, boxes: Boxes) -> jax.Array:
     return jnp.any(hit)
 
 
-def _lane_collision_free(chain: Chain, q: jax.Array, boxes: Boxes) -> jax.Array:
-    return ~_collides(kinematics.sphere_centres(chain, q), chain.sphere_radius, boxes)
+def _lane_collision_free(
+    chain: Chain, q: jax.Array, boxes: Boxes | None, floor: bool = True
+) -> jax.Array:
+    """No sphere inside an active box and, with `floor`, no sphere moved by a joint (frame
+    >= 1) with its centre below z = 0 (the base and what is fixed to it stand on the floor)."""
+    centres = kinematics.sphere_centres(chain, q)
+    free = jnp.bool_(True) if boxes is None else ~_collides(centres, chain.sphere_radius, boxes)
+    if floor:
+        moving = (chain.sphere_slot > 0) & (chain.sphere_radius > 0)
+        free = free & ~jnp.any(moving & (centres[:, 2] < 0.0))
+    return free
 
 
 def _as_f32_chain(chain: Chain) -> Chain:
@@ -373,11 +384,15 @@ def solve(
     pos_err = jnp.sqrt(pe2)
     q_lanes = jnp.stack(q, axis=-1) if S > 0 else jnp.zeros((R, B, 0), jnp.float32)
     chain_axis = 0 if per_target else None
-    if boxes is None:
+    if boxes is None and not config.floor:
         free = jnp.ones((R, B), bool)
     else:
-        box_axis = None if boxes.mask.ndim == 1 else 0
-        f = jax.vmap(_lane_collision_free, in_axes=(chain_axis, 0, box_axis))  # over targets
+        box_axis = None if boxes is None or boxes.mask.ndim == 1 else 0
+
+        def lane_free(ch, qq, bx):
+            return _lane_collision_free(ch, qq, bx, config.floor)
+
+        f = jax.vmap(lane_free, in_axes=(chain_axis, 0, box_axis))  # over targets
         f = jax.vmap(f, in_axes=(None, 0, None))  # over restarts
         free = f(chain, q_lanes, boxes)
     ok = (pos_err <= params.eps_p) & (dir_err <= params.eps_n) & within & free

@@ -20,6 +20,8 @@ CFG = IKConfig(restarts=4, stage2_restarts=4)
 LONG = ["base_pedestal", "shoulder", "bend_90", "elbow", "link_350", "bend_90", "elbow",
         "link_200", "bend_90", "wrist", "gripper"]  # fmt: skip
 SHORT = ["base_flange", "shoulder", "link_100", "gripper"]
+DEMO = ["base_pedestal", "shoulder", "elbow", "link_500", "elbow", "link_350", "wrist", "elbow",
+        "gripper"]  # fmt: skip
 
 
 def _fk_targets(library, names, n, seed):
@@ -103,3 +105,13 @@ def test_same_key_same_result(run, library):
                    num_slots=SLOTS)  # fmt: skip
     np.testing.assert_array_equal(ev.q, ev2.q)
     np.testing.assert_array_equal(ev.reached, ev2.reached)
+
+
+def test_floor_counts_as_an_obstacle(library):
+    """A target on the floor is reached with the tool pointing down, but not pointing up (the
+    gripper would have to sit below the floor)."""
+    tasks = make_tasks([[0.35, 0.1, 0.02], [0.35, 0.1, 0.02]], [[0, 0, -1], [0, 0, 1]])
+    ev = evaluate(library, [DEMO, SHORT], tasks, key=jax.random.PRNGKey(0), ik_config=CFG,
+                  num_slots=SLOTS)  # fmt: skip
+    assert ev.reached[0, 0]
+    assert not ev.reached[0, 1] and not ev.collision_free[0, 1]

@@ -150,7 +150,7 @@ def test_fk_targets_reached(chain15, targets15, solved15):
 
 def test_two_stage_fixes_first_stage_failures(chain6_spheres):
     ch, p, n = chain6_spheres
-    cfg = ik.IKConfig(iterations=12, stage2_iterations=48, stage2_min_batch=64)
+    cfg = ik.IKConfig(iterations=12, stage2_iterations=48, stage2_min_batch=64, floor=False)
     one = ik.solve(ch, p, n, jax.random.key(2), config=cfg, params=STRICT)
     two = ik.solve_two_stage(ch, p, n, jax.random.key(2), config=cfg, params=STRICT)
     assert np.mean(one.reached) < 0.95 and np.mean(two.reached) >= 0.98
@@ -210,6 +210,9 @@ def chain6_spheres():
     return ch, *_fk_targets(ch, 64, seed=11)[:2]
 
 
+NOFLOOR = ik.IKConfig(floor=False)  # the synthetic chains have no floor
+
+
 def _per_target(tree, m):
     return jax.tree.map(lambda x: np.broadcast_to(np.asarray(x), (m, *np.shape(x))), tree)
 
@@ -221,18 +224,18 @@ def test_collisions(chain6_spheres):
     enclosing = ik.Boxes(
         lo=p[:, None, :] - 0.05, hi=p[:, None, :] + 0.05, mask=np.ones((m, 1), bool)
     )
-    r = ik.solve(ch, p, n, jax.random.key(6), boxes=enclosing)
+    r = ik.solve(ch, p, n, jax.random.key(6), boxes=enclosing, config=NOFLOOR)
     assert not np.any(r.reached) and not np.any(r.collision_free)
     assert np.mean(np.asarray(r.pos_err) < 0.1) > 0.9  # it did converge, but into the box
     # a box around the whole workspace except the base (same shapes: no recompilation)
     big = ik.Boxes(
         lo=np.array([[-3.0, -3.0, 0.2]]), hi=np.array([[3.0, 3.0, 3.0]]), mask=np.ones(1, bool)
     )
-    r = ik.solve(ch, p, n, jax.random.key(6), boxes=_per_target(big, m))
+    r = ik.solve(ch, p, n, jax.random.key(6), boxes=_per_target(big, m), config=NOFLOOR)
     assert not np.any(r.reached) and not np.any(r.collision_free)
     off = _per_target(big.replace(mask=np.zeros(1, bool)), m)
-    r_off = ik.solve(ch, p, n, jax.random.key(6), boxes=off)
-    r_none = ik.solve(ch, p, n, jax.random.key(6))
+    r_off = ik.solve(ch, p, n, jax.random.key(6), boxes=off, config=NOFLOOR)
+    r_none = ik.solve(ch, p, n, jax.random.key(6), config=NOFLOOR)
     assert np.array_equal(r_off.reached, r_none.reached) and np.all(r_off.collision_free)
     np.testing.assert_array_equal(r_off.q, r_none.q)
     # per-target chains give the same answers as the shared chain

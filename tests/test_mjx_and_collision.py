@@ -11,7 +11,7 @@ import pytest
 from modarm_jax import kinematics
 from modarm_jax.chain import stack_chains
 from modarm_jax.compiler import compile_chain, mjx_tool_pose, template_mjcf, template_mjx_model
-from modarm_jax.ik import Boxes, _lane_collision_free
+from modarm_jax.ik import Boxes, _collides
 
 SLOTS = 6  # small template keeps the MJX compile short
 
@@ -79,7 +79,10 @@ def test_spheres_cover_mujoco_collisions(designs):
     rng = np.random.default_rng(2)
     qs = np.zeros((300, 15))
     qs[:, : d.num_joints] = rng.uniform(-2.5, 2.5, (300, d.num_joints))
-    free = np.asarray(jax.jit(jax.vmap(_lane_collision_free, in_axes=(None, 0, None)))(
+    def box_free(chain, q, boxes):  # obstacle boxes only (MuJoCo has no floor here)
+        return ~_collides(kinematics.sphere_centres(chain, q), chain.sphere_radius, boxes)
+
+    free = np.asarray(jax.jit(jax.vmap(box_free, in_axes=(None, 0, None)))(
         jax.tree.map(lambda x: x.astype(jnp.float32) if x.dtype.kind == "f" else x, ch),
         jnp.asarray(qs, jnp.float32), bx))  # fmt: skip
     mj = np.array([_mujoco_hits(m, data, q) for q in qs])
