@@ -104,7 +104,11 @@ def run_pybullet(urdf: Path, P, Qxyzw, check, nullspace: bool, damping: float):
     for p, q in zip(P, Qxyzw, strict=True):
         for j in movable:  # every solve starts from zero, like a freshly loaded design
             pb.resetJointState(body, j, 0.0, physicsClientId=cid)
-        sols.append(pb.calculateInverseKinematics(body, tool, p.tolist(), q.tolist(), physicsClientId=cid, **kw))
+        sols.append(
+            pb.calculateInverseKinematics(
+                body, tool, p.tolist(), q.tolist(), physicsClientId=cid, **kw
+            )
+        )
     dt = time.perf_counter() - t0
     pb.disconnect(cid)
     return np.array(sols), dt
@@ -147,12 +151,15 @@ def main() -> None:
     for nullspace in (False, True):
         best = None
         for damping in (0.001, 0.01, 0.1):  # jointDamping tuned on the same targets
-            sols, dt = run_pybullet(urdf, P[: args.targets], Qxyzw[: args.targets], check, nullspace, damping)
+            sols, dt = run_pybullet(
+                urdf, P[: args.targets], Qxyzw[: args.targets], check, nullspace, damping
+            )
             flags = [check.success(q, p, n) for q, p, n in zip(sols, P, N, strict=False)]
             raw = np.mean([f[0] for f in flags])
             lim = np.mean([f[0] and f[1] for f in flags])
             row = {
-                "tool": "pybullet " + ("(null-space limits)" if nullspace else "calculateInverseKinematics"),
+                "tool": "pybullet "
+                + ("(null-space limits)" if nullspace else "calculateInverseKinematics"),
                 "jointDamping": damping,
                 "targets": args.targets,
                 "solves_per_s": args.targets / dt,
@@ -176,12 +183,17 @@ def main() -> None:
         times = []
         for r in range(3):
             t0 = time.perf_counter()
-            res = jax.block_until_ready(solve(chain, tp, td, jax.random.PRNGKey(r + 1), None, cfg, prm))
+            res = jax.block_until_ready(
+                solve(chain, tp, td, jax.random.PRNGKey(r + 1), None, cfg, prm)
+            )
             times.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         res2 = solve_two_stage(chain, tp, td, jax.random.PRNGKey(9), None, cfg, prm)
         t2 = time.perf_counter() - t0
-        for label, r_, dt in ((name, res, float(np.median(times))), (name + " + stage 2", res2, t2)):
+        for label, r_, dt in (
+            (name, res, float(np.median(times))),
+            (name + " + stage 2", res2, t2),
+        ):
             q = np.asarray(r_.q)[:, : design.num_joints]
             flags = [check.success(qq, p, n) for qq, p, n in zip(q, P[:B], N[:B], strict=True)]
             rows.append(
@@ -196,22 +208,38 @@ def main() -> None:
             )
 
     out = {
-        "command": "python experiments/bench_pybullet.py " + f"--targets {args.targets} --batch {args.batch}",
+        "command": "python experiments/bench_pybullet.py "
+        + f"--targets {args.targets} --batch {args.batch}",
         "design": DESIGN,
         "num_joints": design.num_joints,
-        "criteria": {"eps_p_m": EPS_P, "eps_n": EPS_N, "within_limits": True, "checked_with": "MuJoCo C float64"},
-        "pybullet_settings": {"maxNumIterations": 100, "residualThreshold": 1e-4, "start": "q = 0",
-                              "target": "full pose (position + quaternion) from FK"},  # fmt: skip
+        "criteria": {
+            "eps_p_m": EPS_P,
+            "eps_n": EPS_N,
+            "within_limits": True,
+            "checked_with": "MuJoCo C float64",
+        },
+        "pybullet_settings": {
+            "maxNumIterations": 100,
+            "residualThreshold": 1e-4,
+            "start": "q = 0",
+            "target": "full pose (position + quaternion) from FK",
+        },  # fmt: skip
         "paper_per_design_loop_designs_per_s": designs_per_s,
         "rows": rows,
-        "machine": {"cpu": cpu_model(), "cores": __import__("os").cpu_count(), "jax": jax.__version__},
+        "machine": {
+            "cpu": cpu_model(),
+            "cores": __import__("os").cpu_count(),
+            "jax": jax.__version__,
+        },
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
     print("| tool | solves/s | success | success within limits |")
     print("|---|---|---|---|")
     for r in rows:
-        print(f"| {r['tool']} | {r['solves_per_s']:,.0f} | {100 * r['success_raw']:.1f}% | {100 * r['success_within_limits']:.1f}% |")
+        print(
+            f"| {r['tool']} | {r['solves_per_s']:,.0f} | {100 * r['success_raw']:.1f}% | {100 * r['success_within_limits']:.1f}% |"
+        )
     print(f"paper's per-design loop (loadURDF + IK + removeBody): {designs_per_s:,.0f} designs/s")
     print(f"wrote {args.out}")
 

@@ -114,14 +114,20 @@ def main() -> None:
         "paper_budget": budgets,
         "peak_rss_mb": peak_rss_mb(),
         "replay_bytes_per_transition": None,
-        "machine": {"cpu": cpu_model(), "cores": __import__("os").cpu_count(), "jax": jax.__version__},
+        "machine": {
+            "cpu": cpu_model(),
+            "cores": __import__("os").cpu_count(),
+            "jax": jax.__version__,
+        },
     }
     from modarm_jax import replay
     from modarm_jax.train import make_train_fns
 
     fns = make_train_fns(base_cfg, env)
     st = jax.eval_shape(fns.init, jax.random.PRNGKey(0), hp)
-    out["replay_bytes_total"] = int(sum(np.prod(x.shape) * x.dtype.itemsize for x in jax.tree.leaves(st.replay)))
+    out["replay_bytes_total"] = int(
+        sum(np.prod(x.shape) * x.dtype.itemsize for x in jax.tree.leaves(st.replay))
+    )
     out["replay_bytes_per_transition"] = out["replay_bytes_total"] / base_cfg.replay_capacity
     del replay
     Path(args.out).write_text(json.dumps(out, indent=2) + "\n")

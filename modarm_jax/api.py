@@ -14,7 +14,14 @@ from modarm_jax.chain import NUM_SLOTS, Chain
 from modarm_jax.errors import DesignError
 from modarm_jax.library import Design, Library
 
-__all__ = ["default_library_path", "as_design", "design_chain", "forward_kinematics", "export_mjcf", "export_urdf"]
+__all__ = [
+    "default_library_path",
+    "as_design",
+    "design_chain",
+    "forward_kinematics",
+    "export_mjcf",
+    "export_urdf",
+]
 
 
 def default_library_path() -> Path:
@@ -33,7 +40,9 @@ def as_design(library: Library, design) -> Design:
 def design_chain(library: Library, design, num_slots: int = NUM_SLOTS) -> Chain:
     """The padded chain of a design (float32 JAX arrays)."""
     ch = compiler.compile_chain(as_design(library, design), num_slots=num_slots)
-    return jax.tree.map(lambda x: jnp.asarray(x, jnp.float32 if np.asarray(x).dtype.kind == "f" else None), ch)
+    return jax.tree.map(
+        lambda x: jnp.asarray(x, jnp.float32 if np.asarray(x).dtype.kind == "f" else None), ch
+    )
 
 
 def forward_kinematics(library: Library, design, q) -> tuple[jax.Array, jax.Array]:

@@ -172,17 +172,19 @@ def _add_link_body(parent: ET.Element, pl: PlacedLink, T: np.ndarray) -> ET.Elem
     if lk.mass > 0:
         _inertial_el(body, lk.mass, lk.com, lk.inertia)
     for k, g in enumerate(lk.geoms):
-        _geom_el(body, g, g_T(pl, g, T), f"{body.get('name')}__g{k}", _rgba(pl.module))
+        _geom_el(body, g, g_T(pl, g), f"{body.get('name')}__g{k}", _rgba(pl.module))
     return body
 
 
-def g_T(pl: PlacedLink, g: Geom, T_frame_body: np.ndarray) -> np.ndarray:
+def g_T(pl: PlacedLink, g: Geom) -> np.ndarray:
     """Geom pose in the link body's frame (Geom poses are stored in the segment frame)."""
     T_seg_link = pl.link.T_seg_link
     return np.linalg.inv(T_seg_link) @ g.T_seg_geom
 
 
-def design_mjcf(design: Design, obstacles: np.ndarray | None = None, model_name: str = "arm") -> str:
+def design_mjcf(
+    design: Design, obstacles: np.ndarray | None = None, model_name: str = "arm"
+) -> str:
     """Full MJCF of an assembled design: link bodies, hinges with original axes, `tool` site.
 
     obstacles: optional [K, 2, 3] array of axis-aligned boxes (lo, hi) [m] added as static geoms.
@@ -208,7 +210,9 @@ def design_mjcf(design: Design, obstacles: np.ndarray | None = None, model_name:
         parent = jb
     for pl in asm.links:
         _add_link_body(frame_body[pl.frame], pl, pl.T_frame_link)
-    site = ET.SubElement(frame_body[asm.num_joints], "site", name="tool", size="0.01", rgba="0 1 0 1")
+    site = ET.SubElement(
+        frame_body[asm.num_joints], "site", name="tool", size="0.01", rgba="0 1 0 1"
+    )
     _pose_attrs(site, asm.T_last_tool)
     _add_obstacles(world, obstacles)
     return _to_string(root)
@@ -285,7 +289,13 @@ def template_mjcf(
         Tn = [_homog(align[k].T) @ pl.T_frame_link for pl in placed]
         mass = sum(pl.link.mass for pl in placed)
         if mass > 0 and k > 0:
-            com = sum(pl.link.mass * (T[:3, :3] @ pl.link.com + T[:3, 3]) for pl, T in zip(placed, Tn, strict=True)) / mass
+            com = (
+                sum(
+                    pl.link.mass * (T[:3, :3] @ pl.link.com + T[:3, 3])
+                    for pl, T in zip(placed, Tn, strict=True)
+                )
+                / mass
+            )
             I = np.zeros((3, 3))
             for pl, T in zip(placed, Tn, strict=True):
                 R = T[:3, :3]
@@ -299,7 +309,13 @@ def template_mjcf(
         for pl, T in zip(placed, Tn, strict=True):
             for gi, g in enumerate(pl.link.geoms):
                 name = f"{_link_body_name(pl.module_index, pl.module, pl.link)}__g{gi}"
-                _geom_el(bodies[k], g, _homog(align[k].T) @ pl.T_frame_link @ g_T(pl, g, np.eye(4)), name, _rgba(pl.module))
+                _geom_el(
+                    bodies[k],
+                    g,
+                    T @ g_T(pl, g),
+                    name,
+                    _rgba(pl.module),
+                )
     site = ET.SubElement(bodies[n], "site", name="tool", size="0.01")
     _pose_attrs(site, _homog(align[n].T) @ asm.T_last_tool)
     _add_obstacles(world, obstacles)
@@ -324,7 +340,10 @@ def covering_spheres(kind: str, size: tuple[float, ...]) -> list[tuple[np.ndarra
         counts = [max(1, min(8, int(np.ceil(hx / (1.5 * t))))) for hx in half]
         cell = half / np.asarray(counts)  # half-extent of each cell
         R = float(np.linalg.norm(cell))
-        grids = [(-hx + cx * (2 * np.arange(c) + 1)) for hx, cx, c in zip(half, cell, counts, strict=True)]
+        grids = [
+            (-hx + cx * (2 * np.arange(c) + 1))
+            for hx, cx, c in zip(half, cell, counts, strict=True)
+        ]
         return [(np.array([x, y, z]), R) for x in grids[0] for y in grids[1] for z in grids[2]]
     raise ValueError(f"unsupported geom kind {kind!r}")
 
@@ -353,7 +372,9 @@ def chain_from_model(model: mujoco.MjModel, mass: float, num_spheres: int = NUM_
     sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tool")
     spheres = []
     for gid in range(model.ngeom):
-        if model.geom_bodyid[gid] == 0 and mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, gid).startswith("obstacle"):
+        if model.geom_bodyid[gid] == 0 and mujoco.mj_id2name(
+            model, mujoco.mjtObj.mjOBJ_GEOM, gid
+        ).startswith("obstacle"):
             continue
         kind = _GEOM_KIND.get(int(model.geom_type[gid]))
         if kind is None:
@@ -386,7 +407,9 @@ def chain_from_model(model: mujoco.MjModel, mass: float, num_spheres: int = NUM_
     )
 
 
-def compile_chain(design: Design, num_slots: int = NUM_SLOTS, num_spheres: int = NUM_SPHERES) -> Chain:
+def compile_chain(
+    design: Design, num_slots: int = NUM_SLOTS, num_spheres: int = NUM_SPHERES
+) -> Chain:
     """Design -> template MJCF -> mujoco.MjModel -> padded Chain (numpy float64)."""
     model = mujoco.MjModel.from_xml_string(template_mjcf(design, num_slots))
     return chain_from_model(model, design.mass, num_spheres)
@@ -415,7 +438,9 @@ def template_mjx_model(num_slots: int = NUM_SLOTS):
     parent = world
     for k in range(1, num_slots + 1):
         parent = ET.SubElement(parent, "body", name=f"slot{k:02d}")
-        ET.SubElement(parent, "joint", name=f"q{k:02d}", type="hinge", axis="0 0 1", limited="false")
+        ET.SubElement(
+            parent, "joint", name=f"q{k:02d}", type="hinge", axis="0 0 1", limited="false"
+        )
     ET.SubElement(parent, "site", name="tool", size="0.01")
     model = mujoco.MjModel.from_xml_string(_to_string(root))
     return mjx.put_model(model)
@@ -480,7 +505,14 @@ def urdf_string(design: Design, robot_name: str = "arm") -> str:
         ET.SubElement(j, "child", link=ln)
         _urdf_origin(j, pj.T_prev_joint)
         ET.SubElement(j, "axis", xyz=_fmt(pj.axis))
-        ET.SubElement(j, "limit", lower=f"{pj.lower:.17g}", upper=f"{pj.upper:.17g}", effort="100", velocity="2")
+        ET.SubElement(
+            j,
+            "limit",
+            lower=f"{pj.lower:.17g}",
+            upper=f"{pj.upper:.17g}",
+            effort="100",
+            velocity="2",
+        )
         frame_link[k] = ln
     for pl in asm.links:
         name = _link_body_name(pl.module_index, pl.module, pl.link)
@@ -496,7 +528,7 @@ def urdf_string(design: Design, robot_name: str = "arm") -> str:
                 ixy=f"{I[0, 1]:.17g}", ixz=f"{I[0, 2]:.17g}", iyz=f"{I[1, 2]:.17g}",
             )  # fmt: skip
         for g in lk.geoms:
-            T = g_T(pl, g, np.eye(4))
+            T = g_T(pl, g)
             for tag in ("visual", "collision"):
                 el = ET.SubElement(link, tag)
                 _urdf_origin(el, T)
@@ -504,7 +536,9 @@ def urdf_string(design: Design, robot_name: str = "arm") -> str:
                 if g.kind == "box":
                     ET.SubElement(geo, "box", size=_fmt(g.size))
                 elif g.kind == "cylinder":
-                    ET.SubElement(geo, "cylinder", radius=f"{g.size[0]:.17g}", length=f"{g.size[1]:.17g}")
+                    ET.SubElement(
+                        geo, "cylinder", radius=f"{g.size[0]:.17g}", length=f"{g.size[1]:.17g}"
+                    )
                 else:
                     ET.SubElement(geo, "sphere", radius=f"{g.size[0]:.17g}")
         j = ET.SubElement(robot, "joint", name=f"{name}__fixed", type="fixed")

@@ -74,6 +74,10 @@ def _stack_np(chains: list[Chain]) -> Chain:
     return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *chains)
 
 
+def _take(tree, idx):
+    return jax.tree.map(lambda x: x[idx], tree)
+
+
 def _bucket(n: int, chunk: int) -> int:
     """Pad batch sizes to powers of two (>= 64, <= chunk) so repeated calls reuse compilations."""
     return min(chunk, max(64, 1 << int(np.ceil(np.log2(max(n, 1))))))
@@ -129,7 +133,7 @@ def evaluate(
         B = _bucket(len(idx), chunk)
         pad = np.concatenate([idx, np.full(B - len(idx), idx[0])])
         d_idx, t_idx = lanes_d[pad], lanes_t[pad]
-        chain = jax.tree.map(lambda x: x[0], stacked) if D == 1 else jax.tree.map(lambda x: x[d_idx], stacked)  # noqa: B023
+        chain = _take(stacked, 0) if D == 1 else _take(stacked, d_idx)
         boxes = Boxes(lo=b_lo[t_idx], hi=b_hi[t_idx], mask=b_mask[t_idx])
         res = solve_two_stage(
             chain, t_pos[t_idx], t_dir[t_idx], jax.random.fold_in(key, c), boxes, cfg, prm

@@ -316,7 +316,9 @@ def load_module(path: str | Path, max_joints: int = 1) -> Module:
         I = np.asarray(lk.inertial.inertia if lk.inertial.inertia is not None else np.zeros((3, 3)))
         ev = np.linalg.eigvalsh(0.5 * (I + I.T))
         if ev.min() < -1e-12 or not np.all(np.isfinite(I)):
-            raise _err(path, f"link {lk.name!r} inertia", f"not positive semi-definite: {I.tolist()}")
+            raise _err(
+                path, f"link {lk.name!r} inertia", f"not positive semi-definite: {I.tolist()}"
+            )
         total_mass += float(m)
     if total_mass <= 0:
         raise _err(path, "inertial", "module has zero total mass (no link has an <inertial>)")
@@ -354,16 +356,22 @@ def load_module(path: str | Path, max_joints: int = 1) -> Module:
                 size = tuple(float(s) for s in g.box.size)
                 geoms.append(Geom("box", size, T))
             elif g.cylinder is not None:
-                geoms.append(Geom("cylinder", (float(g.cylinder.radius), float(g.cylinder.length)), T))
+                geoms.append(
+                    Geom("cylinder", (float(g.cylinder.radius), float(g.cylinder.length)), T)
+                )
             elif g.sphere is not None:
                 geoms.append(Geom("sphere", (float(g.sphere.radius),), T))
             else:
-                raise _err(path, elem, "only box, cylinder and sphere collision geometry is supported")
+                raise _err(
+                    path, elem, "only box, cylinder and sphere collision geometry is supported"
+                )
             if min(geoms[-1].size) <= 0:
                 raise _err(path, elem, f"non-positive size {geoms[-1].size}")
         if lk.inertial is not None:
             To = _origin(lk.inertial.origin)
-            I_local = np.asarray(lk.inertial.inertia if lk.inertial.inertia is not None else np.zeros((3, 3)))
+            I_local = np.asarray(
+                lk.inertial.inertia if lk.inertial.inertia is not None else np.zeros((3, 3))
+            )
             infos.append(
                 LinkInfo(
                     lk.name,
@@ -377,7 +385,15 @@ def load_module(path: str | Path, max_joints: int = 1) -> Module:
             )
         else:
             infos.append(
-                LinkInfo(lk.name, seg_of[lk.name], T_seg[lk.name], 0.0, np.zeros(3), np.zeros((3, 3)), tuple(geoms))
+                LinkInfo(
+                    lk.name,
+                    seg_of[lk.name],
+                    T_seg[lk.name],
+                    0.0,
+                    np.zeros(3),
+                    np.zeros((3, 3)),
+                    tuple(geoms),
+                )
             )
 
     if is_base:
@@ -425,10 +441,14 @@ def load_library(path: str | Path = "library") -> Library:
         except json.JSONDecodeError as e:
             raise LibraryError(f"{manifest}: broken JSON ({e})") from None
         if not isinstance(settings, dict):
-            raise LibraryError(f"{manifest}: must hold a JSON object, got {type(settings).__name__}")
+            raise LibraryError(
+                f"{manifest}: must hold a JSON object, got {type(settings).__name__}"
+            )
     max_joints = settings.get("max_joints_per_module", 1)
     if not isinstance(max_joints, int) or max_joints < 1:
-        raise LibraryError(f"{manifest}: max_joints_per_module must be an integer >= 1, got {max_joints!r}")
+        raise LibraryError(
+            f"{manifest}: max_joints_per_module must be an integer >= 1, got {max_joints!r}"
+        )
     files = sorted(path.glob("*.urdf"))
     if not files:
         raise LibraryError(f"{path}: no *.urdf module files in the library folder")
@@ -441,7 +461,9 @@ def load_library(path: str | Path = "library") -> Library:
     if not any(m.kind == "base" for m in modules):
         raise LibraryError(f"{path}: the library has no base module (a URDF without {IN_LINK!r})")
     if not any(m.end_effector for m in modules):
-        raise LibraryError(f"{path}: the library has no end-effector (a URDF with a {TOOL_LINK!r} link)")
+        raise LibraryError(
+            f"{path}: the library has no end-effector (a URDF with a {TOOL_LINK!r} link)"
+        )
     return Library(path=path, modules=tuple(modules), max_joints_per_module=max_joints)
 
 

@@ -75,9 +75,7 @@ def reach_designs(
     t_idx = jnp.tile(jnp.arange(T), D)
     lane_chain = jax.tree.map(lambda x: x[d_idx], chains)
     lane_boxes = jax.tree.map(lambda x: x[t_idx], boxes)
-    res = solve(
-        lane_chain, target_pos[t_idx], target_dir[t_idx], key, lane_boxes, config, params
-    )
+    res = solve(lane_chain, target_pos[t_idx], target_dir[t_idx], key, lane_boxes, config, params)
     inside = jax.vmap(_inside)(target_pos, boxes)  # [T]
     reached = (res.reached & ~inside[t_idx]).reshape(D, T)
     cost = jax.vmap(design_cost, in_axes=(None, 0, None, None))(tables, modules, w_j, w_m)

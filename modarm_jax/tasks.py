@@ -101,7 +101,9 @@ def _boxes_of(spec, field: str, edge: float = CELL) -> np.ndarray:
         if "boxes" in spec:
             b = _as_float(spec["boxes"], f"{field}.boxes")
             if b.ndim != 3 or b.shape[1:] != (2, 3):
-                raise TaskError(f"{field}.boxes: must be a list of [lo, hi] pairs, got shape {b.shape}")
+                raise TaskError(
+                    f"{field}.boxes: must be a list of [lo, hi] pairs, got shape {b.shape}"
+                )
             if np.any(b[:, 0] >= b[:, 1]):
                 raise TaskError(f"{field}.boxes: every box needs lo < hi, got {b.tolist()}")
             out.append(b)
@@ -191,8 +193,15 @@ def make_tasks(
         if len(bad):
             raise TaskError(f"{name}[{bad[0]}]: tolerance must be > 0, got {arr[bad[0]]}")
 
-    per_task = isinstance(obstacles, list | tuple) and len(obstacles) == T and T > 0 and (
-        obstacles[0] is None or isinstance(obstacles[0], dict) or np.ndim(obstacles[0]) in (2, 3)
+    per_task = (
+        isinstance(obstacles, list | tuple)
+        and len(obstacles) == T
+        and T > 0
+        and (
+            obstacles[0] is None
+            or isinstance(obstacles[0], dict)
+            or np.ndim(obstacles[0]) in (2, 3)
+        )
     )
     if isinstance(obstacles, np.ndarray) and obstacles.shape == (T, *GRID_SHAPE):
         per_task = True
@@ -237,7 +246,9 @@ def load_tasks(path: str | Path) -> Tasks:
 
 def _tasks_from_json(data) -> Tasks:
     if not isinstance(data, dict):
-        raise TaskError(f"top level must be an object with a 'tasks' list, got {type(data).__name__}")
+        raise TaskError(
+            f"top level must be an object with a 'tasks' list, got {type(data).__name__}"
+        )
     unknown = set(data) - {"tasks", "eps_p", "eps_n", "obstacles", "edge", "description", "name"}
     if unknown:
         raise TaskError(f"unknown top-level keys {sorted(unknown)}")
@@ -266,7 +277,9 @@ def _tasks_from_json(data) -> Tasks:
         eps_n.append(it.get("eps_n", data.get("eps_n", 0.1)))
         shared = _boxes_of(data.get("obstacles"), "obstacles", data.get("edge", CELL))
         own = _boxes_of(it.get("obstacles"), f"tasks[{i}].obstacles", data.get("edge", CELL))
-        obs.append({"boxes": np.concatenate([shared, own]).tolist()} if len(shared) + len(own) else None)
+        obs.append(
+            {"boxes": np.concatenate([shared, own]).tolist()} if len(shared) + len(own) else None
+        )
     d = np.asarray(_as_float(dirs, "direction"))
     for i, v in enumerate(d):
         n = np.linalg.norm(v)
@@ -338,7 +351,9 @@ def sample_tasks(
     occ = np.asarray(jax.random.uniform(ko, (n, *GRID_SHAPE))) < p_o
     base_cells = np.zeros(GRID_SHAPE, dtype=bool)
     cells_lo = TASK_SPACE_LO + np.argwhere(np.ones(GRID_SHAPE)) * CELL
-    overlap = np.all(cells_lo < BASE_KEEPOUT[1], axis=1) & np.all(cells_lo + CELL > BASE_KEEPOUT[0], axis=1)
+    overlap = np.all(cells_lo < BASE_KEEPOUT[1], axis=1) & np.all(
+        cells_lo + CELL > BASE_KEEPOUT[0], axis=1
+    )
     base_cells[tuple(np.argwhere(np.ones(GRID_SHAPE))[overlap].T)] = True
     occ &= ~base_cells
     for t in range(n):

@@ -31,7 +31,8 @@ def library():
 
 @pytest.fixture(scope="session")
 def tiny_library(tmp_path_factory):
-    from modarm_jax.library import load_library
     from urdfs import write_library
+
+    from modarm_jax.library import load_library
 
     return load_library(write_library(tmp_path_factory.mktemp("tiny")))

@@ -79,6 +79,7 @@ def test_spheres_cover_mujoco_collisions(designs):
     rng = np.random.default_rng(2)
     qs = np.zeros((300, 15))
     qs[:, : d.num_joints] = rng.uniform(-2.5, 2.5, (300, d.num_joints))
+
     def box_free(chain, q, boxes):  # obstacle boxes only (MuJoCo has no floor here)
         return ~_collides(kinematics.sphere_centres(chain, q), chain.sphere_radius, boxes)
 
