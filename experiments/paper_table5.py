@@ -8,6 +8,16 @@ experiments/results/paper_table5.json and .md.
 
     python experiments/paper_table5.py                       # full run: 50 groups
     python experiments/paper_table5.py --groups 5 --budget 300 --exhaustive-budget 2300
+    python experiments/paper_table5.py --groups 10 --methods exhaustive,dqn,ddqn_per \
+        --exhaustive-budget 2300 --out experiments/results/paper_table5_rl
+
+DQN / DDQN+PER rows (methods "dqn", "ddqn_per"): each network is trained once (--rl-preset,
+default paper16: 16 envs, the paper's 15,000 environment steps) on random tasks of the
+environment's distribution (target uniform in [-0.5,0.5]^2 x [0,1] m, random direction, each
+grid cell an obstacle with p_o = 0.005), not on the test groups, into --checkpoints/<algo>
+(reused when already trained); then every group runs search(method="ddqn") with that checkpoint:
+the greedy design plus a Q-guided beam (--beam-width), at most --rl-budget designs scored by the
+batched IK, the best re-checked by evaluate as for the other methods.
 """
 
 from __future__ import annotations
@@ -33,11 +43,13 @@ from modarm_jax.tasks import (  # noqa: E402
     TASK_SPACE_LO,
     make_tasks,
 )
+from modarm_jax.training import load_checkpoint, preset, train_design  # noqa: E402
 
 PAPER = {  # paper Table 5 (success share, mass [kg], modules, time per group [s])
     "DQN (paper)": {"success": 0.24, "mass": 7.23, "modules": 7.5, "time": 7.807},
     "DDQN+PER (paper)": {"success": 0.32, "mass": 5.92, "modules": 5.75, "time": 7.984},
 }
+RL = {"dqn": "DQN (modarm_jax)", "ddqn_per": "DDQN+PER (modarm_jax)"}
 MEAN = np.array([0.0, 0.0, 0.5])  # [m] target distribution
 STD = np.array([0.2, 0.2, 0.2])
 LO, HI = np.array([-0.5, -0.5, 0.0]), np.array([0.5, 0.5, 1.0])
@@ -111,14 +123,14 @@ def to_markdown(out: dict) -> str:
             f"{_fmt(s['modules'], '.2f')} | {_fmt(s['time'], '.3f')} | "
             f"{_fmt(s['evaluated'], '.0f')} | {_fmt(s.get('time_median'), '.3f')} |"
         )
-    lines.append("<!-- LEAD: DQN / DDQN+PER rows of modarm_jax (trained networks) go here -->")
     for name, s in out["ours_rl"].items():
         if s is None:
-            lines.append(f"| {name} | (to be added) | | | | | |")
+            lines.append(f"| {name} | (not run) | | | | | |")
         else:
             lines.append(
                 f"| {name} | {s['success']:.0%} | {_fmt(s['mass'], '.2f')} | "
-                f"{_fmt(s['modules'], '.2f')} | {_fmt(s['time'], '.3f')} | | |"
+                f"{_fmt(s['modules'], '.2f')} | {_fmt(s['time'], '.3f')} | "
+                f"{_fmt(s['evaluated'], '.0f')} | {_fmt(s.get('time_median'), '.3f')} |"
             )
     for name, s in PAPER.items():
         lines.append(
@@ -142,6 +154,12 @@ def main(argv=None) -> int:
     ap.add_argument("--eps-p", type=float, default=0.1)
     ap.add_argument("--eps-n", type=float, default=0.1)
     ap.add_argument("--library", default=None)
+    ap.add_argument("--rl-preset", default="paper16", choices=["paper", "paper16", "tiny"],
+                    help="training preset of the dqn / ddqn_per rows")  # fmt: skip
+    ap.add_argument("--rl-budget", type=int, default=32, help="designs per group (dqn, ddqn_per)")
+    ap.add_argument("--beam-width", type=int, default=8)
+    ap.add_argument("--checkpoints", default=str(ROOT / "out" / "table5_runs"),
+                    help="run folders <DIR>/<algo> (trained when missing)")  # fmt: skip
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results" / "paper_table5"))
     args = ap.parse_args(argv)
 
@@ -170,19 +188,44 @@ def main(argv=None) -> int:
         "design-batch bucket); later groups reuse it"
     )
     rows: dict[str, list[dict]] = {}
+    training: dict[str, dict] = {}
     for m in methods:
-        name = f"exhaustive (<= {bound} modules)" if m == "exhaustive" else m
+        if m in RL:  # train once (or reuse a finished run)
+            run = Path(args.checkpoints) / m
+            config, hp = preset(args.rl_preset, algo=m)
+            timing = run / "train_time.json"
+            finished = (run / "checkpoint.msgpack").exists() and timing.exists()
+            t0 = time.perf_counter()
+            train_design(run, lib, config, hp, seed=args.seed, resume=True)
+            if not finished:  # wall time of the training itself, compilation included
+                timing.write_text(json.dumps({"wall_time": time.perf_counter() - t0}) + "\n")
+            prev = json.loads(timing.read_text())
+            ck = load_checkpoint(run, with_state=False)
+            training[RL[m]] = {
+                "preset": args.rl_preset,
+                "run": str(run),
+                "env_steps": ck.config.num_iterations * ck.config.num_envs,
+                "wall_time": prev["wall_time"],
+            }
+            print(f"{m}: trained ({args.rl_preset}) in {prev['wall_time']:.1f} s -> {run}")
+    for m in methods:
+        name = f"exhaustive (<= {bound} modules)" if m == "exhaustive" else RL.get(m, m)
         rows[name] = []
         for g, tasks in enumerate(groups):
-            kw = (
-                {"max_modules": bound, "budget": count_designs(lib, bound)}
-                if m == "exhaustive"
-                else {"budget": args.budget}
-            )
+            if m == "exhaustive":
+                kw = {"max_modules": bound, "budget": count_designs(lib, bound)}
+            elif m in RL:
+                kw = {
+                    "method": "ddqn",
+                    "checkpoint": str(Path(args.checkpoints) / m),
+                    "budget": args.rl_budget,
+                    "beam_width": args.beam_width,
+                }
+            else:
+                kw = {"method": m, "budget": args.budget}
+            kw.setdefault("method", m)
             t0 = time.perf_counter()
-            r = search(
-                tasks, lib, method=m, key=args.seed * 1000 + g, top_k=2, progress=False, **kw
-            )
+            r = search(tasks, lib, key=args.seed * 1000 + g, top_k=2, progress=False, **kw)
             dt = time.perf_counter() - t0
             rows[name].append(
                 {
@@ -217,14 +260,23 @@ def main(argv=None) -> int:
             "device": str(jax.devices()[0]),
             "command": "python experiments/paper_table5.py "
             + " ".join(sys.argv[1:] if argv is None else argv),
+            "rl_budget": args.rl_budget,
+            "beam_width": args.beam_width,
         },
-        "methods": {k: _summary(v) for k, v in rows.items()},
-        # LEAD: fill in the DQN / DDQN+PER rows of modarm_jax (same groups, trained networks)
-        "ours_rl": {"DQN (modarm_jax)": None, "DDQN+PER (modarm_jax)": None},
+        "methods": {k: _summary(v) for k, v in rows.items() if k not in RL.values()},
+        "ours_rl": {n: (_summary(rows[n]) if n in rows else None) for n in RL.values()},
+        "training": training,
         "paper": PAPER,
         "per_group": rows,
         "notes": notes,
     }
+    for n, t in training.items():
+        notes.append(
+            f"{n}: trained once ({t['preset']} preset, {t['env_steps']} environment steps, "
+            f"{t['wall_time']:.1f} s wall incl. compilation, this machine) on random tasks of the "
+            f"environment's distribution, not on these groups; per group: greedy + beam (width "
+            f"{args.beam_width}), <= {args.rl_budget} designs scored, run {t['run']}"
+        )
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.with_suffix(".json").write_text(json.dumps(out, indent=2) + "\n")

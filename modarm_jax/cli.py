@@ -25,7 +25,9 @@ def _library(args):
 def format_library(lib) -> str:
     rows = [("module", "kind", "end-eff.", "mass [kg]", "joints", "range [deg]", "in->out [m]")]
     for m in lib.modules:
-        rng = ", ".join(f"{np.degrees(lo):+.0f}..{np.degrees(hi):+.0f}" for lo, hi in m.joint_ranges)
+        rng = ", ".join(
+            f"{np.degrees(lo):+.0f}..{np.degrees(hi):+.0f}" for lo, hi in m.joint_ranges
+        )
         off = np.linalg.norm(m.T_seg_out[:3, 3]) if m.num_joints == 0 else None
         rows.append(
             (
@@ -58,7 +60,19 @@ def format_evaluation(ev, tasks, d: int = 0) -> str:
         f"design: {' -> '.join(design.names)}\n"
         f"modules {len(design)}, actuated joints {design.num_joints}, mass {design.mass:.3f} kg\n"
     )
-    rows = [("task", "target [m]", "direction", "reached", "pos err [mm]", "dir err", "limits", "free", "q [deg]")]
+    rows = [
+        (
+            "task",
+            "target [m]",
+            "direction",
+            "reached",
+            "pos err [mm]",
+            "dir err",
+            "limits",
+            "free",
+            "q [deg]",
+        )
+    ]
     for t in range(len(tasks)):
         p = np.asarray(tasks.position[t])
         n = np.asarray(tasks.direction[t])
@@ -101,7 +115,13 @@ def cmd_check(args) -> int:
     design = load_design(args.design, lib)
     tasks = load_tasks(args.tasks)
     t0 = time.perf_counter()
-    ev = evaluate(lib, design, tasks, key=jax.random.PRNGKey(args.seed), ik_config=IKConfig(restarts=args.restarts))
+    ev = evaluate(
+        lib,
+        design,
+        tasks,
+        key=jax.random.PRNGKey(args.seed),
+        ik_config=IKConfig(restarts=args.restarts),
+    )
     dt = time.perf_counter() - t0
     print(format_evaluation(ev, tasks))
     print(f"evaluated in {dt:.2f} s (including compilation)")
@@ -149,11 +169,8 @@ def cmd_search(args) -> int:
     from modarm_jax.search import report_markdown, search
     from modarm_jax.tasks import load_tasks
 
-    if args.method == "ddqn":
-        raise ModarmError(
-            "search: --method ddqn needs a trained Q-network, which the CLI cannot load yet; "
-            "use modarm_jax.search.search(..., method='ddqn', q_fn=network_q_fn(params))"
-        )
+    if args.method != "ddqn" and args.checkpoint:
+        raise ModarmError("search: --checkpoint is only for --method ddqn")
     if args.budget is not None and args.budget < 1:
         raise ModarmError(f"search: --budget must be >= 1, got {args.budget}")
     if args.max_modules is not None and not 2 <= args.max_modules <= NMAX:
@@ -174,7 +191,13 @@ def cmd_search(args) -> int:
         top_k=args.top_k,
         max_modules=args.max_modules,
         progress=None if args.progress else False,
-    )
+        **(
+            {"checkpoint": args.checkpoint, "train_preset": args.train_preset,
+             "beam_width": args.beam_width}
+            if args.method == "ddqn"
+            else {}
+        ),
+    )  # fmt: skip
     print(res)
     design = lib.design(res.design)
     from modarm_jax.compiler import export_mjcf, export_urdf
@@ -188,6 +211,13 @@ def cmd_search(args) -> int:
         f"command: modarm search {args.tasks} --method {args.method} --budget "
         f"{res.budget} --seed {args.seed}; library {lib.path}"
     )
+    if args.method == "ddqn":
+        how += (
+            f"; Q-network from {args.checkpoint}"
+            if args.checkpoint
+            else f"; Q-network trained on the tasks first ({args.train_preset} preset, "
+            f"{res.train_time:.1f} s)"
+        )
     if info is not None:
         how += f"; pictures target_<i>.png rendered with {info.backend}"
         if info.note:
@@ -200,6 +230,67 @@ def cmd_search(args) -> int:
             print(f"modarm: warning: no pictures ({info.note})", file=sys.stderr)
     print(f"\nwrote {', '.join(written)} to {out}")
     return 0
+
+
+ALGOS = ("ddqn_per", "ddqn", "dqn")
+ALGO_LABELS = {"ddqn_per": "DDQN+PER", "ddqn": "DDQN", "dqn": "DQN"}
+
+
+def cmd_train(args) -> int:
+    from modarm_jax.tasks import load_tasks
+    from modarm_jax.training import TrainingInterrupted, plot_training, preset, train_design
+
+    if args.rounds is not None and args.rounds < 1:
+        raise ModarmError(f"train: --rounds must be >= 1, got {args.rounds}")
+    algos = ALGOS if args.algo == "all" else (args.algo,)
+    overrides = {} if args.rounds is None else {"num_rounds": args.rounds}
+    configs = {a: preset(args.preset, algo=a, **overrides) for a in algos}  # errors before work
+    lib = _library(args)
+    tasks = load_tasks(args.tasks) if args.tasks else None
+    out = Path(args.out)
+    runs = {a: (out / a if args.algo == "all" else out) for a in algos}
+    times = {}
+    for a in algos:
+        config, hp = configs[a]
+        print(
+            f"training {ALGO_LABELS[a]} ({args.preset} preset: {config.num_envs} env(s) x "
+            f"{config.num_iterations} iterations) into {runs[a]}",
+            flush=True,
+        )
+        t0 = time.perf_counter()
+        try:
+            train_design(
+                runs[a], lib, config, hp, seed=args.seed, resume=args.resume,
+                progress=args.progress, tasks=tasks, checkpoint_every_s=args.checkpoint_every,
+            )  # fmt: skip
+        except TrainingInterrupted as e:
+            kept = f"checkpoint of step {e.step}" if e.step else "no checkpoint yet"
+            print(
+                ("\n" if args.progress else "")
+                + f"modarm: interrupted at step {e.at}; {kept} and its metrics kept in "
+                f"{e.path}; rerun the same command to resume",
+                file=sys.stderr,
+            )
+            return 130
+        times[a] = time.perf_counter() - t0
+    figs = plot_training({ALGO_LABELS[a]: runs[a] for a in algos}, out)
+    for a in algos:
+        last = _last_round(runs[a] / "rounds.csv")
+        print(
+            f"{ALGO_LABELS[a]}: {times[a]:.1f} s; last round: reward {last.get('episode_reward', '-')}"
+            f", success {last.get('success', '-')}, epsilon {last.get('epsilon', '-')}"
+        )
+    files = "config.json, checkpoint.msgpack, params.msgpack, metrics.csv, rounds.csv"
+    where = ", ".join(str(runs[a]) for a in algos)
+    print(f"wrote {files} to {where}; {', '.join(p.name for p in figs)} to {out}")
+    return 0
+
+
+def _last_round(path: Path) -> dict:
+    import csv
+
+    rows = list(csv.reader(path.read_text().splitlines())) if path.exists() else []
+    return dict(zip(rows[0], rows[-1], strict=True)) if len(rows) > 1 else {}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -232,7 +323,31 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-render", action="store_true", help="skip the target_<i>.png pictures")
     s.add_argument("--no-progress", dest="progress", action="store_false",
                    help="no progress bar on stderr")  # fmt: skip
+    s.add_argument("--checkpoint", help="ddqn: a run folder of `modarm train` (default: train "
+                   "on the tasks first with --train-preset)")  # fmt: skip
+    s.add_argument("--train-preset", default="paper16", choices=["paper", "paper16", "tiny"],
+                   help="ddqn without --checkpoint: training preset (default paper16)")  # fmt: skip
+    s.add_argument("--beam-width", type=int, default=16, help="ddqn: beam width (default 16)")
     s.set_defaults(func=cmd_search)
+    s = sub.add_parser("train", help="train the DQN / DDQN / DDQN+PER design policy")
+    s.add_argument("--preset", choices=["paper", "paper16", "tiny"], default="paper",
+                   help="paper: 1 env, Table 3; paper16: 16 envs, same 15k env steps; tiny: "
+                   "a smoke test")  # fmt: skip
+    s.add_argument("--algo", choices=[*ALGOS, "all"], default="ddqn_per",
+                   help="all: the three into OUT/<algo>/, figures side by side in OUT/")  # fmt: skip
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", required=True, help="run folder (resumed when it holds a checkpoint)")
+    s.add_argument("--library", default=argparse.SUPPRESS,
+                   help="module library folder (as the global --library)")  # fmt: skip
+    s.add_argument("--tasks", help="train on the tasks of this task JSON (default: random tasks)")
+    s.add_argument("--no-resume", dest="resume", action="store_false",
+                   help="start over even if OUT holds a checkpoint")  # fmt: skip
+    s.add_argument("--rounds", type=int, help="rounds to train (default: the preset's)")
+    s.add_argument("--checkpoint-every", type=float, default=10.0, metavar="S",
+                   help="seconds between checkpoints (default 10; 0: after every chunk)")  # fmt: skip
+    s.add_argument("--no-progress", dest="progress", action="store_false",
+                   help="no progress bar on stderr")  # fmt: skip
+    s.set_defaults(func=cmd_train)
     return p
 
 

@@ -148,6 +148,8 @@ class SearchResult:
     max_modules: int = NMAX
     seed: int | None = None
     notes: tuple[str, ...] = ()
+    train_time: float = 0.0  # [s] ddqn: training the Q-network on the spot (not in wall_time)
+    checkpoint: str | None = None  # ddqn: the run folder the Q-network came from
 
     @property
     def feasible(self) -> bool:
@@ -173,6 +175,8 @@ class SearchResult:
             "mass": self.mass,
             "num_evaluated": self.num_evaluated,
             "wall_time": self.wall_time,
+            "train_time": self.train_time,
+            "checkpoint": self.checkpoint,
             "interrupted": self.interrupted,
             "budget": self.budget,
             "max_modules": self.max_modules,
@@ -601,9 +605,47 @@ def network_q_fn(params, network=None) -> QFn:
 def _run_ddqn(
     sc: _Scorer, library: Library, max_modules: int, feats, q_fn, beam_width: int
 ) -> None:
+    """Score the greedy design (beam width 1) first, then the beam's designs in Q order, up to
+    the budget."""
+    greedy = beam_search(q_fn, sc.tables, feats, 1, max_modules, max_candidates=1)
     res = beam_search(q_fn, sc.tables, feats, beam_width, max_modules, max_candidates=sc.budget)
-    names = [tuple(library.names[i] for i in row if i >= 0) for row in res.modules]
+    rows = [*greedy.modules, *res.modules]
+    names = [tuple(library.names[i] for i in row if i >= 0) for row in rows]
     _score(sc, names)
+
+
+_Q_FNS: dict = {}  # (run folder, params mtime) -> q_fn, so repeated searches reuse the compile
+
+
+def _checkpoint_q_fn(checkpoint, library: Library) -> QFn:
+    from modarm_jax.training import load_params
+
+    params, ck = load_params(checkpoint, library)  # ModarmError if missing / other modules
+    key = tuple(
+        (str(f.resolve()), f.stat().st_mtime_ns)
+        for f in (ck.path / "params.msgpack", ck.path / "checkpoint.msgpack")
+        if f.exists()
+    )
+    if key not in _Q_FNS:
+        _Q_FNS.clear()
+        _Q_FNS[key] = network_q_fn(jax.tree.map(jnp.asarray, params))
+    return _Q_FNS[key]
+
+
+def _train_q_fn(tasks: Tasks, library: Library, train_preset: str, seed: int, progress) -> QFn:
+    """Train a Q-network on the tasks (train_design into a temporary folder)."""
+    import tempfile
+
+    from modarm_jax.training import load_params, preset, train_design
+
+    config, hp = preset(train_preset)
+    with tempfile.TemporaryDirectory(prefix="modarm_train_") as d:
+        train_design(
+            d, library, config, hp, seed=seed, resume=False, tasks=tasks,
+            progress=bool(progress), checkpoint_every_s=float("inf"),
+        )  # fmt: skip
+        params, _ = load_params(d, library)
+    return network_q_fn(jax.tree.map(jnp.asarray, params))
 
 
 # ------------------------------------------------------------------------------ diagnosis
@@ -715,14 +757,19 @@ def search(
     q_fn: QFn | None = None,
     beam_width: int = 16,
     progress: bool | None = None,
+    checkpoint: str | Path | None = None,
+    train_preset: str = "paper16",
 ) -> SearchResult:
     """Search the design that maximises sum_i F(C, T_i) over the tasks.
 
     tasks: Tasks or a task file; library: Library, folder, or None (bundled library).
     method: "exhaustive" (every valid design up to max_modules, refused with a ModarmError when
     that is more than the budget; max_modules None: the longest bound that fits), "random",
-    "ga" (genetic algorithm, see GAConfig) or "ddqn" (Q-guided beam search; needs q_fn, see
-    beam_search). budget: number of distinct designs the device scorer may evaluate (None: the
+    "ga" (genetic algorithm, see GAConfig) or "ddqn" (Q-guided beam search, see beam_search:
+    the greedy design, then the beam's designs in Q order, up to the budget; the Q-network is
+    q_fn, or the one of `checkpoint` (a `modarm train` run folder, trained on the same module
+    names), or else one trained first on these tasks with the `train_preset` preset, whose time
+    is reported as train_time, apart from wall_time). budget: number of distinct designs the device scorer may evaluate (None: the
     method's DEFAULT_BUDGET). key: PRNG key or int seed. top_k: runners-up re-checked and
     reported. max_modules: longest design (2..15; None: 15). w_j [1/joint], w_m [1/kg]: cost
     weights. ik_config: the search-time IK; final_config: the two-stage IK of the final check.
@@ -762,10 +809,20 @@ def search(
                 f"search: exhaustive: {n} designs of up to {max_modules} modules exceed the budget "
                 f"{budget}; lower max_modules or raise the budget"
             )
-    if method == "ddqn" and q_fn is None:
-        raise ModarmError(
-            "search: method 'ddqn' needs q_fn (a trained Q-network, see network_q_fn)"
-        )
+    if method != "ddqn" and checkpoint is not None:
+        raise ModarmError(f"search: checkpoint is only for method 'ddqn', not {method!r}")
+    if method == "ddqn":
+        if q_fn is not None and checkpoint is not None:
+            raise ModarmError("search: give q_fn or checkpoint, not both")
+        beam_width = _check_int("beam_width", beam_width, 1)
+        if q_fn is None and checkpoint is None:
+            from modarm_jax.training import PRESETS
+
+            if train_preset not in PRESETS:
+                raise ModarmError(
+                    f"search: train_preset must be one of {', '.join(PRESETS)}, got "
+                    f"{train_preset!r}"
+                )
     if isinstance(key, int | np.integer):
         seed: int | None = int(key)
         key = jax.random.PRNGKey(seed)
@@ -775,6 +832,20 @@ def search(
         seed = None
     k_search, k_final, k_diag, k_rng = jax.random.split(key, 4)
     rng = np.random.default_rng(np.asarray(jax.random.randint(k_rng, (2,), 0, 2**31 - 1)))
+    train_time = 0.0
+    if method == "ddqn" and q_fn is None:
+        if checkpoint is not None:
+            q_fn = _checkpoint_q_fn(checkpoint, library)
+            notes.append(f"Q-network of the run {checkpoint}")
+        else:
+            t_train = time.perf_counter()
+            q_fn = _train_q_fn(tasks, library, train_preset, 0 if seed is None else seed, progress)
+            train_time = time.perf_counter() - t_train
+            t0 += train_time  # wall_time counts the search alone
+            notes.append(
+                f"Q-network trained on these tasks first ({train_preset} preset, "
+                f"{train_time:.1f} s, not in the search time)"
+            )
 
     ptasks = pad_boxes(tasks)
     eps_p, eps_n = np.asarray(tasks.eps_p), np.asarray(tasks.eps_n)
@@ -863,6 +934,8 @@ def search(
         max_modules=max_modules,
         seed=seed,
         notes=tuple(notes),
+        train_time=train_time,
+        checkpoint=None if checkpoint is None else str(checkpoint),
     )
 
 
@@ -937,7 +1010,9 @@ def _runner_rows(r: SearchResult) -> list[tuple]:
 def _summary(r: SearchResult) -> str:
     flag = " (INTERRUPTED: best so far)" if r.interrupted else ""
     return (
-        f"method {r.method}: {r.num_evaluated} designs evaluated in {r.wall_time:.1f} s{flag}\n"
+        f"method {r.method}: {r.num_evaluated} designs evaluated in {r.wall_time:.1f} s{flag}"
+        + (f" (+ {r.train_time:.1f} s training the Q-network)" if r.train_time else "")
+        + "\n"
         f"best design: {' -> '.join(r.design)}\n"
         f"modules {r.num_modules}, actuated joints {r.num_joints}, mass {r.mass:.3f} kg\n"
         f"score sum_i F(C,T_i) = {r.score:.3f}; reached {int(r.reached.sum())}/{len(r.reached)} "

@@ -3,7 +3,13 @@ checkpoints (atomic, resumable), per-iteration metrics and the paper's training 
 
 Files in a run directory: `config.json` (TrainConfig, HParams, library, algo, seed),
 `checkpoint.msgpack` (the whole TrainState: networks, optimiser, replay, environments, key),
-`metrics.csv` (one row per iteration), `rounds.csv` (one row per chunk/round).
+`params.msgpack` (the online Q-network parameters alone, what `search(method="ddqn")` loads),
+`metrics.csv` (one row per iteration), `rounds.csv` (one row per chunk/round) and, from
+`plot_training`, `loss.png`, `max_q.png`, `reward.png` (the paper's Figures 14-16).
+
+Reward (the paper's): F = 10 * reach - W_J * N_J - W_M * M when the end-effector is added (the
+episode ends), -1 when Nmax modules are placed without one, 0 otherwise; invalid actions are
+masked out of the policy and the TD targets.
 """
 
 from __future__ import annotations
@@ -38,7 +44,21 @@ __all__ = [
     "Checkpoint",
     "plot_training",
     "METRIC_FIELDS",
+    "TrainingInterrupted",
+    "load_params",
+    "hparams_for_tasks",
+    "greedy_designs",
 ]
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C during train_design; `step` is the step of the checkpoint kept in `path` (0: none
+    yet), `at` the step training had reached."""
+
+    def __init__(self, path: Path, step: int, at: int):
+        super().__init__(f"interrupted at step {at}; checkpoint of step {step} kept in {path}")
+        self.path, self.step, self.at = path, step, at
+
 
 # Paper Table 3: 100 rounds x 150 actions, replay 1e6, gamma 0.95, epsilon 1 -> 0.1 (1e-4 per
 # action), lr 2.5e-4, batch 12, learning starts after 120 actions, target sync every 100.
@@ -59,8 +79,15 @@ PRESETS: dict[str, tuple[TrainConfig, HParams]] = {
     ),
     "tiny": (
         TrainConfig(
-            num_envs=8, num_rounds=4, actions_per_round=25, replay_capacity=4096,
-            learning_starts=5, target_sync_period=10, chunk_size=50, hidden=32, embed=16,
+            num_envs=8,
+            num_rounds=4,
+            actions_per_round=25,
+            replay_capacity=4096,
+            learning_starts=5,
+            target_sync_period=10,
+            chunk_size=50,
+            hidden=32,
+            embed=16,
         ),  # fmt: skip
         HParams(eps_decay=1e-2),
     ),
@@ -70,7 +97,7 @@ METRIC_FIELDS = ["step", "loss", "max_q", "episodes", "return_sum", "successes",
 
 
 def preset(name: str, **overrides) -> tuple[TrainConfig, HParams]:
-    """A named preset with TrainConfig fields overridden (e.g. algo="dqn")."""
+    """A named preset with TrainConfig fields overridden (e.g. algo="dqn", num_rounds=10)."""
     if name not in PRESETS:
         raise ModarmError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}")
     config, hp = PRESETS[name]
@@ -78,7 +105,37 @@ def preset(name: str, **overrides) -> tuple[TrainConfig, HParams]:
     bad = set(overrides) - fields
     if bad:
         raise ModarmError(f"unknown TrainConfig fields {sorted(bad)}")
-    return dataclasses.replace(config, **overrides), hp
+    if "num_rounds" in overrides and (
+        not isinstance(overrides["num_rounds"], int) or overrides["num_rounds"] < 1
+    ):
+        raise ModarmError(f"rounds must be an integer >= 1, got {overrides['num_rounds']!r}")
+    try:
+        return dataclasses.replace(config, **overrides), hp
+    except ValueError as e:  # e.g. an unknown algo
+        raise ModarmError(f"preset {name!r}: {e}") from None
+
+
+def hparams_for_tasks(hp: HParams, tasks) -> HParams:
+    """hp with the environment's success tolerances set to the tasks' strictest eps_p [m] and
+    eps_n, so that the reward's reach test matches the tasks'."""
+    return hp.replace(
+        env=hp.env.replace(
+            eps_p=float(np.min(np.asarray(tasks.eps_p))),
+            eps_n=float(np.min(np.asarray(tasks.eps_n))),
+        )
+    )
+
+
+def _tasks_fingerprint(tasks) -> str | None:
+    """A short hash of the tasks a run trains on (None: random tasks)."""
+    if tasks is None:
+        return None
+    import hashlib
+
+    h = hashlib.sha256()
+    for x in (tasks.position, tasks.direction, _tasks_occupancy(tasks)):
+        h.update(np.ascontiguousarray(np.asarray(x, np.float32)).tobytes())
+    return h.hexdigest()[:16]
 
 
 _ENV_CACHE: dict = {}
@@ -156,30 +213,40 @@ class Checkpoint:
     module_names: list[str]
     seed: int
     state: TrainState | None
+    tasks: str | None = None  # fingerprint of the training tasks (None: random tasks)
 
 
-def _write_config(out: Path, config, hp, library: Library, seed: int) -> None:
+def _write_config(out: Path, config, hp, library: Library, seed: int, tasks=None) -> None:
     meta = {
         "config": dataclasses.asdict(config),
         "hparams": _to_jsonable(hp),
         "library": str(Path(library.path).resolve()),
-        "modules": library.names,
+        "modules": list(library.names),
         "seed": seed,
+        "tasks": _tasks_fingerprint(tasks),
         "jax": jax.__version__,
     }
     _atomic_write(out / "config.json", (json.dumps(meta, indent=2) + "\n").encode())
 
 
-def load_checkpoint(path: str | Path, with_state: bool = True, env: Env | None = None) -> Checkpoint:
+def load_checkpoint(
+    path: str | Path, with_state: bool = True, env: Env | None = None
+) -> Checkpoint:
     """Read a run directory written by train_design (raises ModarmError if incomplete)."""
     path = Path(path)
     cfg_file = path / "config.json"
     if not cfg_file.exists():
         raise ModarmError(f"{path}: not a training run directory (no config.json)")
-    meta = json.loads(cfg_file.read_text())
-    config = TrainConfig(**meta["config"])
-    hp = _hparams_from_json(dict(meta["hparams"]))
-    ck = Checkpoint(path, config, hp, Path(meta["library"]), meta["modules"], meta["seed"], None)
+    try:
+        meta = json.loads(cfg_file.read_text())
+        config = TrainConfig(**meta["config"])
+        hp = _hparams_from_json(dict(meta["hparams"]))
+        ck = Checkpoint(
+            path, config, hp, Path(meta["library"]), list(meta["modules"]), int(meta["seed"]),
+            None, meta.get("tasks"),
+        )  # fmt: skip
+    except (ValueError, KeyError, TypeError) as e:
+        raise ModarmError(f"{cfg_file}: malformed run configuration ({e!r})") from None
     if with_state:
         blob = path / "checkpoint.msgpack"
         if not blob.exists():
@@ -189,8 +256,33 @@ def load_checkpoint(path: str | Path, with_state: bool = True, env: Env | None =
         init, _ = _jitted(config, env)
         template = jax.eval_shape(init, jax.random.PRNGKey(0), hp)
         template = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), template)
-        ck.state = serialization.from_bytes(template, blob.read_bytes())
+        try:
+            ck.state = serialization.from_bytes(template, blob.read_bytes())
+        except (ValueError, KeyError, TypeError) as e:
+            raise ModarmError(f"{blob}: does not match config.json / the library ({e})") from None
     return ck
+
+
+def load_params(path: str | Path, library: Library | None = None) -> tuple[Any, Checkpoint]:
+    """The trained online Q-network parameters of a run directory (params.msgpack, or the
+    params of checkpoint.msgpack), without building the environment. With `library`, checks
+    that the run was trained on the same module names (ModarmError otherwise)."""
+    ck = load_checkpoint(path, with_state=False)
+    if library is not None and list(library.names) != ck.module_names:
+        raise ModarmError(
+            f"{ck.path}: the checkpoint was trained on modules {ck.module_names}, the library "
+            f"{library.path} has {list(library.names)}"
+        )
+    blob, full = ck.path / "params.msgpack", ck.path / "checkpoint.msgpack"
+    if blob.exists() and (not full.exists() or blob.stat().st_mtime >= full.stat().st_mtime):
+        params = serialization.msgpack_restore(blob.read_bytes())
+    elif (ck.path / "checkpoint.msgpack").exists():
+        params = serialization.msgpack_restore((ck.path / "checkpoint.msgpack").read_bytes())[
+            "params"
+        ]
+    else:
+        raise ModarmError(f"{ck.path}: no params.msgpack / checkpoint.msgpack yet")
+    return params, ck
 
 
 def _append_metrics(path: Path, metrics: dict, first_step: int) -> None:
@@ -214,6 +306,8 @@ def _truncate_csv(path: Path, max_step: int) -> None:
     if not path.exists():
         return
     rows = list(csv.reader(path.read_text().splitlines()))
+    if not rows:
+        return
     keep = [rows[0]] + [r for r in rows[1:] if r and int(float(r[0])) <= max_step]
     _atomic_write(path, ("\n".join(",".join(r) for r in keep) + "\n").encode())
 
@@ -233,59 +327,92 @@ def train_design(
     ik_config: IKConfig = IKConfig(restarts=4),  # noqa: B008
     tasks=None,
 ) -> Checkpoint:
-    """Train a Q-network on a library; write checkpoint, metrics and config into `out`.
+    """Train a Q-network on a library; write config.json, checkpoint.msgpack, params.msgpack,
+    metrics.csv and rounds.csv into `out` (see the module docstring). Returns the Checkpoint
+    (state not loaded).
 
-    With resume=True and a checkpoint in `out`, training continues from it (same config).
-    Ctrl-C stops cleanly: the last checkpoint (at most `checkpoint_every_s` old, and always one
-    per finished run) and the metrics up to it stay intact. `tasks`: train on these tasks
-    instead of random ones."""
+    config/hparams None: the `paper` preset. With resume=True and a checkpoint in `out`,
+    training continues from it (bitwise the same result as an uninterrupted run); the config
+    must then be the same except num_rounds (which may grow to train longer), the library the
+    same modules and `tasks` the same tasks. A finished run is returned as it is.
+    Ctrl-C raises TrainingInterrupted (a KeyboardInterrupt): the last checkpoint (at most
+    `checkpoint_every_s` [s] old; one after every chunk with 0) stays intact and metrics.csv /
+    rounds.csv keep only the rows up to it. `tasks`: train on these tasks (Tasks) instead of
+    random ones; the reach test then uses their strictest tolerances (hparams_for_tasks)."""
     from modarm_jax.api import default_library_path
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ModarmError(f"train: --out {out}: cannot create the folder ({e})") from None
     if library is None or isinstance(library, str | Path):
         library = load_library(library or default_library_path())
-    env, _ = make_design_env(library, ik_config, tasks=tasks)
     state = None
-    if resume and (out / "checkpoint.msgpack").exists():
-        ck = load_checkpoint(out, env=env)
-        if config is not None and config != ck.config:
-            raise ModarmError(f"{out}: holds a run with a different config; use another --out")
-        if ck.module_names != library.names:
-            raise ModarmError(f"{out}: the checkpoint was trained on another library ({ck.library_path})")
-        config, hparams, seed, state = ck.config, ck.hparams, ck.seed, ck.state
-        _truncate_csv(out / "metrics.csv", int(np.asarray(state.step)))
-    else:
-        for f in ("metrics.csv", "rounds.csv", "checkpoint.msgpack"):
-            (out / f).unlink(missing_ok=True)
+    have = resume and (out / "checkpoint.msgpack").exists() and (out / "config.json").exists()
+    if have:
+        ck = load_checkpoint(out, with_state=False)
+        if ck.module_names != list(library.names):
+            raise ModarmError(
+                f"{out}: the checkpoint was trained on another library ({ck.library_path}: "
+                f"{ck.module_names}); use another --out or --no-resume"
+            )
+        if ck.tasks != _tasks_fingerprint(tasks):
+            raise ModarmError(
+                f"{out}: the checkpoint was trained on other tasks; use another --out or --no-resume"
+            )
+        if config is not None and dataclasses.replace(config, num_rounds=ck.config.num_rounds) != (
+            ck.config
+        ):
+            diff = [
+                f"{f.name}={getattr(config, f.name)!r} (checkpoint {getattr(ck.config, f.name)!r})"
+                for f in dataclasses.fields(TrainConfig)
+                if f.name != "num_rounds" and getattr(config, f.name) != getattr(ck.config, f.name)
+            ]
+            raise ModarmError(
+                f"{out}: holds a run with another config ({', '.join(diff)}); use another --out "
+                "or --no-resume"
+            )
+        config = ck.config if config is None else config
+        hparams, seed = ck.hparams, ck.seed
     config = config or PRESETS["paper"][0]
     hparams = hparams or PRESETS["paper"][1]
-    _write_config(out, config, hparams, library, seed)
+    if tasks is not None and not have:
+        hparams = hparams_for_tasks(hparams, tasks)
+    env, _ = make_design_env(library, ik_config, tasks=tasks)
+    if have:
+        state = load_checkpoint(out, env=env).state
+        done = int(np.asarray(state.step))
+        if done > config.num_iterations:
+            raise ModarmError(
+                f"{out}: the checkpoint is at step {done}, past the {config.num_iterations} "
+                "iterations asked for (more rounds?)"
+            )
+        for f in ("metrics.csv", "rounds.csv"):
+            _truncate_csv(out / f, done)
+    else:
+        for f in ("metrics.csv", "rounds.csv", "checkpoint.msgpack", "params.msgpack"):
+            (out / f).unlink(missing_ok=True)
+    _write_config(out, config, hparams, library, seed, tasks)
 
     last_save = [time.perf_counter()]
-    _pending = [False]  # a finished chunk not yet checkpointed
-    step_before = [0 if state is None else int(np.asarray(state.step))]
+    saved_step = [0 if state is None else int(np.asarray(state.step))]
+    step_now = [saved_step[0]]
 
     def save(state) -> None:
         host = jax.device_get(state)
         _atomic_write(out / "checkpoint.msgpack", serialization.to_bytes(host))
+        saved_step[0] = int(np.asarray(host.step))
+        _atomic_write(out / "params.msgpack", serialization.to_bytes(host.params))
         last_save[0] = time.perf_counter()
 
     def callback(chunk: int, state, summary: dict, metrics: dict) -> None:
-        first = step_before[0]
-        step_before[0] = int(summary["steps"])
+        first = step_now[0]
         _append_metrics(out / "metrics.csv", metrics, first)
-        rounds = out / "rounds.csv"
-        new = not rounds.exists()
-        with open(rounds, "a", newline="") as f:
-            w = csv.writer(f)
-            keys = ["steps", "loss", "max_q", "episode_reward", "success", "episodes", "epsilon", "steps_per_s"]
-            if new:
-                w.writerow(keys)
-            w.writerow([summary[k] for k in keys])
-        final = step_before[0] >= config.num_iterations
-        _pending[0] = not (final or time.perf_counter() - last_save[0] >= checkpoint_every_s)
-        if not _pending[0]:
+        step_now[0] = int(summary["steps"])
+        _append_rounds(out / "rounds.csv", summary)
+        final = step_now[0] >= config.num_iterations
+        if final or time.perf_counter() - last_save[0] >= checkpoint_every_s:
             save(state)
 
     key = jax.random.PRNGKey(seed)
@@ -293,17 +420,29 @@ def train_design(
         state, _ = run_training(
             config, hparams, key, callback=callback, env=env, state=state, progress=progress
         )
+        if saved_step[0] < int(np.asarray(state.step)):  # e.g. nothing left to train
+            save(state)
     except KeyboardInterrupt:
-        if progress:
-            print(f"\ninterrupted; last checkpoint kept in {out}")
         # metrics past the checkpoint are dropped so that a resume continues seamlessly
-        if (out / "checkpoint.msgpack").exists():
-            ck = load_checkpoint(out, env=env)
-            _truncate_csv(out / "metrics.csv", int(np.asarray(ck.state.step)))
-        raise
-    if _pending[0]:
-        save(state)
+        for f in ("metrics.csv", "rounds.csv"):
+            _truncate_csv(out / f, saved_step[0])
+        raise TrainingInterrupted(out, saved_step[0], step_now[0]) from None
     return load_checkpoint(out, with_state=False)
+
+
+ROUND_FIELDS = ["steps", "loss", "max_q", "episode_reward", "success", "episodes", "epsilon",
+                "steps_per_s"]  # fmt: skip
+
+
+def _append_rounds(path: Path, summary: dict) -> None:
+    new = not path.exists()
+    with open(path, "a", newline="") as f:
+        w = csv.writer(f)
+        if new:
+            w.writerow(ROUND_FIELDS)
+        w.writerow([f"{float(summary[k]):.6g}" for k in ROUND_FIELDS])
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def _read_csv(path: Path) -> dict[str, np.ndarray]:
@@ -312,9 +451,15 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
     return {h: data[:, i] for i, h in enumerate(head)}
 
 
-def plot_training(runs: dict[str, str | Path], out_dir: str | Path, round_len: int = 150) -> list[Path]:
+FIGURES = {"loss": 14, "max_q": 15, "reward": 16}  # the paper's figure numbers
+
+
+def plot_training(
+    runs: dict[str, str | Path], out_dir: str | Path, round_len: int = 150
+) -> list[Path]:
     """The paper's Figures 14-16 for several runs side by side: loss, max Q and average reward
-    per round of `round_len` environment steps. runs: label -> run directory."""
+    per round of `round_len` environment steps (the paper's round). runs: label -> run
+    directory. Writes loss.png, max_q.png and reward.png into out_dir; returns their paths."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -329,7 +474,11 @@ def plot_training(runs: dict[str, str | Path], out_dir: str | Path, round_len: i
         m["env_steps"] = m["step"] * cfg["num_envs"]
         data[label] = m
     paths = []
-    for name, ylabel in (("loss", "loss"), ("max_q", "max Q"), ("reward", "average reward per round")):
+    for name, ylabel in (
+        ("loss", "loss"),
+        ("max_q", "max Q"),
+        ("reward", "average reward per round"),
+    ):
         fig, ax = plt.subplots(figsize=(6, 3.6))
         for label, m in data.items():
             if name == "reward":
@@ -341,14 +490,16 @@ def plot_training(runs: dict[str, str | Path], out_dir: str | Path, round_len: i
                 ax.plot(np.arange(1, n + 1), avg, label=label)
                 ax.set_xlabel(f"round ({round_len} environment steps)")
             else:
-                y = m[name].copy()
-                if name == "loss":
-                    y[y == 0] = np.nan  # before learning starts
-                k = max(1, len(y) // 200)
-                ys = np.convolve(np.nan_to_num(y), np.ones(k) / k, mode="valid")
-                ax.plot(m["env_steps"][k - 1 :], ys, label=label)
+                x, y = m["env_steps"], m[name]
+                if name == "loss":  # only the iterations with a gradient step
+                    keep = y != 0
+                    x, y = x[keep], y[keep]
+                k = max(1, len(y) // 200)  # moving average over ~0.5% of the run
+                if len(y) >= k and len(y):
+                    ax.plot(x[k - 1 :], np.convolve(y, np.ones(k) / k, mode="valid"), label=label)
                 ax.set_xlabel("environment steps")
         ax.set_ylabel(ylabel)
+        ax.set_title(f"Fig. {FIGURES[name]}: {ylabel}")
         ax.grid(alpha=0.3)
         ax.legend()
         fig.tight_layout()

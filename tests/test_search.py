@@ -193,8 +193,14 @@ def test_beam_search_follows_the_q_function(tiny_library, tasks, exhaustive):
     r = search(tasks, tiny_library, "ddqn", q_fn=q_fn, beam_width=4, budget=16,
                max_modules=MAXM, batch_sizes=BATCH)  # fmt: skip
     assert r.design == KNOWN and r.feasible and r.num_evaluated <= 16
-    with pytest.raises(ModarmError, match="needs q_fn"):
-        search(tasks, tiny_library, "ddqn")
+    with pytest.raises(ModarmError, match="q_fn or checkpoint"):
+        search(tasks, tiny_library, "ddqn", q_fn=q_fn, checkpoint="somewhere")
+    with pytest.raises(ModarmError, match="only for method 'ddqn'"):
+        search(tasks, tiny_library, "ga", checkpoint="somewhere")
+    with pytest.raises(ModarmError, match="train_preset"):
+        search(tasks, tiny_library, "ddqn", train_preset="huge")
+    with pytest.raises(ModarmError, match="not a training run"):
+        search(tasks, tiny_library, "ddqn", checkpoint=tiny_library.path)
 
 
 def test_ctrl_c_returns_the_best_so_far(tiny_library, tasks, monkeypatch):
