@@ -24,9 +24,10 @@ install: $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/modarm library
-	$(VENV)/bin/modarm check experiments/tasks/demo_design.json experiments/tasks/demo_tasks.json \
+	$(VENV)/bin/modarm search experiments/tasks/demo_tasks.json --method ga --budget 600 --seed 0 \
+		--out out/demo
+	$(VENV)/bin/modarm check out/demo/design.json experiments/tasks/demo_tasks.json \
 		--json out/demo/check.json
-	$(VENV)/bin/modarm export experiments/tasks/demo_design.json --mjcf out/demo/arm.xml --urdf out/demo/arm.urdf
 
 test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
