@@ -26,7 +26,16 @@ from modarm_jax import kinematics
 from modarm_jax._fastmath import fused_outputs, recip, rsqrt, sincos, wrap_angle
 from modarm_jax.chain import Chain
 
-__all__ = ["IKConfig", "IKParams", "IKResult", "Boxes", "solve", "solve_two_stage", "dls_step"]
+__all__ = [
+    "IKConfig",
+    "IKParams",
+    "IKResult",
+    "Boxes",
+    "Grid",
+    "solve",
+    "solve_two_stage",
+    "dls_step",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -303,13 +312,58 @@ def _collides(centres: jax.Array, radius: jax.Array, boxes: Boxes) -> jax.Array:
     return jnp.any(hit)
 
 
+@struct.dataclass
+class Grid:
+    """Obstacles as an occupancy grid: occupancy [..., nx, ny, nz] bool, cells of edge `cell`
+    [m] from the corner `lo` [m] (default: the paper's 8 x 8 x 4 grid of 0.25 m cells over
+    [-1, 1] x [-1, 1] x [0, 1]). Checked exactly for spheres of radius <= cell / 2 by looking
+    only at the 2 x 2 x 2 cells around each sphere, instead of every cell."""
+
+    occupancy: jax.Array
+    lo: tuple[float, float, float] = struct.field(pytree_node=False, default=(-1.0, -1.0, 0.0))
+    cell: float = struct.field(pytree_node=False, default=0.25)
+
+
+def _grid_collides(centres: jax.Array, radius: jax.Array, grid: Grid) -> jax.Array:
+    """True when any sphere (radius > 0) intersects an occupied cell. centres [P,3]."""
+    occ = grid.occupancy
+    shape = jnp.asarray(occ.shape[-3:])
+    lo = jnp.asarray(grid.lo, jnp.float32)
+    base = jnp.floor((centres - lo) / grid.cell - 0.5).astype(jnp.int32)  # [P,3]
+    hit = jnp.zeros(centres.shape[0], bool)
+    for offset in (
+        (0, 0, 0),
+        (0, 0, 1),
+        (0, 1, 0),
+        (0, 1, 1),
+        (1, 0, 0),
+        (1, 0, 1),
+        (1, 1, 0),
+        (1, 1, 1),
+    ):
+        idx = base + jnp.asarray(offset, jnp.int32)
+        inside = jnp.all((idx >= 0) & (idx < shape), axis=-1)
+        idc = jnp.clip(idx, 0, shape - 1)
+        cell_lo = lo + idc.astype(jnp.float32) * grid.cell
+        d = jnp.maximum(jnp.maximum(cell_lo - centres, centres - cell_lo - grid.cell), 0.0)
+        near = jnp.sum(d * d, axis=-1) < radius * radius
+        hit = hit | (inside & near & occ[idc[:, 0], idc[:, 1], idc[:, 2]])
+    return jnp.any(hit & (radius > 0))
+
+
 def _lane_collision_free(
-    chain: Chain, q: jax.Array, boxes: Boxes | None, floor: bool = True
+    chain: Chain, q: jax.Array, boxes: Boxes | Grid | None, floor: bool = True
 ) -> jax.Array:
-    """No sphere inside an active box and, with `floor`, no sphere moved by a joint (frame
-    >= 1) with its centre below z = 0 (the base and what is fixed to it stand on the floor)."""
+    """No sphere inside an obstacle (active box or occupied grid cell) and, with `floor`, no
+    sphere moved by a joint (frame >= 1) with its centre below z = 0 (the base and what is
+    fixed to it stand on the floor)."""
     centres = kinematics.sphere_centres(chain, q)
-    free = jnp.bool_(True) if boxes is None else ~_collides(centres, chain.sphere_radius, boxes)
+    if boxes is None:
+        free = jnp.bool_(True)
+    elif isinstance(boxes, Grid):
+        free = ~_grid_collides(centres, chain.sphere_radius, boxes)
+    else:
+        free = ~_collides(centres, chain.sphere_radius, boxes)
     if floor:
         moving = (chain.sphere_slot > 0) & (chain.sphere_radius > 0)
         free = free & ~jnp.any(moving & (centres[:, 2] < 0.0))
@@ -338,10 +392,13 @@ def solve(
 
     chain: one unbatched Chain shared by all targets, or a Chain with leading axis B.
     target_pos [B,3] [m], target_dir [B,3] (normalised here); key: PRNG key for the starts.
-    boxes: None, shared Boxes [K], or per-target Boxes [B,K]. Returns the best restart per target.
+    boxes: None, shared Boxes [K], or per-target Boxes [B,K]; or a Grid (shared [nx,ny,nz] or
+    per-target [B,nx,ny,nz]). Returns the best restart per target.
     """
     chain = _as_f32_chain(chain)
-    if boxes is not None:
+    if isinstance(boxes, Grid):
+        boxes = boxes.replace(occupancy=jnp.asarray(boxes.occupancy, bool))
+    elif boxes is not None:
         boxes = Boxes(
             jnp.asarray(boxes.lo, jnp.float32),
             jnp.asarray(boxes.hi, jnp.float32),
@@ -387,7 +444,12 @@ def solve(
     if boxes is None and not config.floor:
         free = jnp.ones((R, B), bool)
     else:
-        box_axis = None if boxes is None or boxes.mask.ndim == 1 else 0
+        if boxes is None:
+            box_axis = None
+        elif isinstance(boxes, Grid):
+            box_axis = None if boxes.occupancy.ndim == 3 else 0
+        else:
+            box_axis = None if boxes.mask.ndim == 1 else 0
 
         def lane_free(ch, qq, bx):
             return _lane_collision_free(ch, qq, bx, config.floor)

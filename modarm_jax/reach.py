@@ -15,7 +15,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from modarm_jax.assembly import ModuleTables, assemble_chain
-from modarm_jax.ik import Boxes, IKConfig, IKParams, solve
+from modarm_jax.ik import Boxes, Grid, IKConfig, IKParams, solve
 from modarm_jax.tasks import CELL, GRID_SHAPE, TASK_SPACE_LO
 
 __all__ = ["DesignScores", "reach_designs", "make_reach_fn", "grid_boxes", "design_cost"]
@@ -96,9 +96,8 @@ def make_reach_fn(tables: ModuleTables, config: IKConfig = IKConfig(restarts=4))
 
     def reach_fn(key, modules, target_pos, target_dir, occupancy, params) -> jax.Array:
         chain = assemble_chain(tables, modules)
-        boxes = grid_boxes(occupancy)
         prm = IKParams(eps_p=params.eps_p, eps_n=params.eps_n)
-        res = solve(chain, target_pos[None], target_dir[None], key, boxes, config, prm)
-        return res.reached[0] & ~_inside(target_pos, boxes)
+        res = solve(chain, target_pos[None], target_dir[None], key, Grid(occupancy), config, prm)
+        return res.reached[0] & ~_inside(target_pos, grid_boxes(occupancy))
 
     return reach_fn

@@ -90,3 +90,22 @@ def test_spheres_cover_mujoco_collisions(designs):
     assert mj.sum() >= 20 and (~mj).sum() >= 20  # both outcomes occur
     assert not np.any(mj & free), "a MuJoCo contact was missed by the covering spheres"
     assert np.mean(mj == ~free) > 0.85
+
+
+def test_grid_check_equals_box_check_over_occupied_cells():
+    """The 2x2x2-neighbourhood grid check is exact for spheres of radius <= cell/2: it agrees
+    with testing every occupied cell as a box."""
+    from modarm_jax.ik import Grid, _grid_collides
+    from modarm_jax.reach import grid_boxes
+
+    rng = np.random.default_rng(3)
+    occ = jnp.asarray(rng.random((8, 8, 4)) < 0.2)
+    boxes = grid_boxes(occ)
+    centres = jnp.asarray(
+        rng.uniform([-1.2, -1.2, -0.2], [1.2, 1.2, 1.2], (4000, 1, 3)), jnp.float32
+    )
+    radius = jnp.asarray(rng.uniform(0.0, 0.125, (4000, 1)), jnp.float32)
+    by_grid = jax.vmap(lambda c, r: _grid_collides(c, r, Grid(occ)))(centres, radius)
+    by_box = jax.vmap(lambda c, r: _collides(c, r, boxes))(centres, radius)
+    assert 0.1 < float(np.mean(by_box)) < 0.9  # both outcomes are common
+    np.testing.assert_array_equal(by_grid, by_box)
