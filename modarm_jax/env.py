@@ -69,7 +69,9 @@ class EnvParams:
 
     eps_p [m], eps_n (1 - n.n_ee, as ik.IKParams): success tolerances for reach_fn; w_j [1/joint],
     w_m [1/kg]: design cost weights; p_o: per-cell obstacle probability; target_low/high [m]:
-    box the target position is drawn from; reach_reward, fail_reward: reward constants.
+    box the target position is drawn from; reach_reward, fail_reward: reward constants;
+    fail_cost: weight of the built design's cost W_J*N_J + W_M*M added to the failure penalty
+    (0 = the paper's plain -1; 1 makes giving up never cheaper than finishing the same design).
     """
 
     eps_p: float = 0.1
@@ -81,6 +83,7 @@ class EnvParams:
     target_high: tuple[float, float, float] = (0.5, 0.5, 1.0)
     reach_reward: float = 10.0
     fail_reward: float = -1.0
+    fail_cost: float = 0.0
 
 
 @struct.dataclass
@@ -233,7 +236,9 @@ def make_env(
         nj, mass = design_stats(table, config)
         design_reward = params.reach_reward * reached - params.w_j * nj - params.w_m * mass
         done = done_ee | done_fail
-        reward = jnp.where(done_ee, design_reward, jnp.where(done_fail, params.fail_reward, 0.0))
+        cost = params.w_j * nj + params.w_m * mass
+        fail = params.fail_reward - params.fail_cost * cost
+        reward = jnp.where(done_ee, design_reward, jnp.where(done_fail, fail, 0.0))
         next_state = state.replace(config=config, num_modules=state.num_modules + 1)
         _, reset_state = reset(key, params)
         new_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, next_state)

@@ -69,6 +69,10 @@ def test_reward_minus_one_at_nmax_without_end_effector(env):
     steps = rollout(env, [0, 2, 3, 2])
     assert [s[3] for s in steps] == [False, False, False, True]
     assert steps[-1][2] == -1.0
+    # optional: charge the built design's cost on failure too (fail_cost = 1)
+    steps = rollout(env, [0, 2, 3, 2], params=PARAMS.replace(fail_cost=1.0))
+    nj, mass = 0 + 1 + 0 + 1, 1.0 + 0.5 + 0.4 + 0.5
+    assert steps[-1][2] == pytest.approx(-1.0 - PARAMS.w_j * nj - PARAMS.w_m * mass)
 
 
 def test_auto_reset(env):
