@@ -24,6 +24,7 @@ import mujoco
 import numpy as np
 
 from modarm_jax import load_library
+from modarm_jax.chain import trim_spheres
 from modarm_jax.compiler import compile_chain, design_mjcf, export_urdf
 from modarm_jax.ik import IKConfig, IKParams, solve, solve_two_stage
 
@@ -172,7 +173,7 @@ def main() -> None:
     designs_per_s = per_design_loop(urdf, P, Qxyzw, 300)
 
     # --- modarm_jax on the same design and the same targets (first `batch`)
-    chain = jax.tree.map(jnp.asarray, compile_chain(design, num_slots=8))
+    chain = jax.tree.map(jnp.asarray, trim_spheres([compile_chain(design, num_slots=8)])[0])
     prm = IKParams(eps_p=EPS_P, eps_n=EPS_N)
     B = args.batch
     tp, td = jnp.asarray(P[:B], jnp.float32), jnp.asarray(N[:B], jnp.float32)
@@ -187,6 +188,7 @@ def main() -> None:
                 solve(chain, tp, td, jax.random.PRNGKey(r + 1), None, cfg, prm)
             )
             times.append(time.perf_counter() - t0)
+        solve_two_stage(chain, tp, td, jax.random.PRNGKey(8), None, cfg, prm)  # compile stage 2
         t0 = time.perf_counter()
         res2 = solve_two_stage(chain, tp, td, jax.random.PRNGKey(9), None, cfg, prm)
         t2 = time.perf_counter() - t0

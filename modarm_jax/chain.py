@@ -26,6 +26,7 @@ __all__ = [
     "ChainSpec",
     "Joint",
     "stack_chains",
+    "trim_spheres",
     "chain_from_spec",
     "serial_chain",
     "axis_to_z_rotation",
@@ -160,6 +161,22 @@ def chain_from_spec(
         mass=np.float64(spec.mass),
         num_joints=np.int32(n),
     )
+
+
+def trim_spheres(chains: Sequence[Chain], bucket: int = 64) -> list[Chain]:
+    """Cut the padded sphere arrays of host chains to the largest used count, rounded up to a
+    multiple of `bucket` (fewer padded spheres: cheaper collision checks, few distinct shapes).
+    Spheres must be packed at the front, as `chain_from_spec` and the compiler write them."""
+    used = max(int(np.count_nonzero(np.asarray(c.sphere_radius) > 0)) for c in chains)
+    P = max(bucket, -(-used // bucket) * bucket)
+    return [
+        c.replace(
+            sphere_pos=np.asarray(c.sphere_pos)[..., :P, :],
+            sphere_radius=np.asarray(c.sphere_radius)[..., :P],
+            sphere_slot=np.asarray(c.sphere_slot)[..., :P],
+        )
+        for c in chains
+    ]
 
 
 def stack_chains(chains: Sequence[Chain], dtype=jnp.float32) -> Chain:

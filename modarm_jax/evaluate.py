@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import jax
 import numpy as np
 
-from modarm_jax.chain import NUM_SLOTS, Chain
+from modarm_jax.chain import NUM_SLOTS, Chain, trim_spheres
 from modarm_jax.compiler import compile_chain
 from modarm_jax.errors import ModarmError
 from modarm_jax.ik import Boxes, IKConfig, IKParams, solve_two_stage
@@ -107,7 +107,7 @@ def evaluate(
     if num_slots is None:
         num_slots = SMALL_SLOTS if max(d.num_joints for d in ds) <= SMALL_SLOTS else NUM_SLOTS
     if chains is None:
-        chains = [compile_chain(d, num_slots=num_slots) for d in ds]
+        chains = trim_spheres([compile_chain(d, num_slots=num_slots) for d in ds])
     key = jax.random.PRNGKey(0) if key is None else key
     cfg = ik_config or IKConfig(restarts=8)
     eps_p = np.asarray(tasks.eps_p, dtype=np.float64)
