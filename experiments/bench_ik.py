@@ -10,13 +10,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from benchutil import cpu_model
 
 from modarm_jax import ik
 from modarm_jax.chain import reference_6dof, serial_chain
@@ -57,16 +57,6 @@ def success_float64(chain, q, p, n):
     within = np.all((q >= lo) & (q <= hi), axis=1)
     ok = (np.linalg.norm(pt - p, axis=1) <= EPS_P) & (1 - np.sum(nt * n, 1) <= EPS_N)
     return float(np.mean(ok & within))
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def bench_case(name, chain, batch, config, params, repeats, rng):

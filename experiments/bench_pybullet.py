@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import tempfile
 import time
 from pathlib import Path
@@ -22,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from benchutil import cpu_model
 
 from modarm_jax import load_library
 from modarm_jax.chain import trim_spheres
@@ -32,16 +32,6 @@ ROOT = Path(__file__).resolve().parent.parent
 DESIGN = ["base_pedestal", "shoulder", "elbow", "link_350", "elbow", "link_350", "wrist",
           "elbow", "wrist", "gripper"]  # fmt: skip
 EPS_P, EPS_N = 0.01, 0.01
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 class MjCheck:

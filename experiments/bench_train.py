@@ -14,29 +14,19 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import platform
 import resource
 import time
 from pathlib import Path
 
 import jax
 import numpy as np
+from benchutil import cpu_model
 
 from modarm_jax import load_library
 from modarm_jax.train import _jitted
 from modarm_jax.training import make_design_env, preset
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def peak_rss_mb() -> float:
