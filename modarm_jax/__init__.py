@@ -12,13 +12,18 @@ from modarm_jax.errors import DesignError, LibraryError, ModarmError, TaskError
 from modarm_jax.evaluate import Evaluation, evaluate
 from modarm_jax.ik import Boxes, IKConfig, IKParams, IKResult, solve, solve_two_stage
 from modarm_jax.library import Design, Library, Module, load_design, load_library
+from modarm_jax.search import GAConfig, SearchResult, beam_search, search
 from modarm_jax.tasks import Tasks, load_tasks, make_tasks, sample_tasks
+from modarm_jax.train import HParams, TrainConfig, make_train, run_training
+from modarm_jax.training import PRESETS, load_checkpoint, preset, train_design
 
 __all__ = [
     "Boxes",
     "Chain",
     "Design",
     "DesignError",
+    "GAConfig",
+    "HParams",
     "Evaluation",
     "IKConfig",
     "IKParams",
@@ -27,19 +32,29 @@ __all__ = [
     "LibraryError",
     "ModarmError",
     "Module",
+    "PRESETS",
+    "SearchResult",
     "TaskError",
     "Tasks",
+    "TrainConfig",
+    "beam_search",
     "default_library_path",
     "design_chain",
     "evaluate",
     "export_mjcf",
     "export_urdf",
     "forward_kinematics",
+    "load_checkpoint",
     "load_design",
     "load_library",
     "load_tasks",
     "make_tasks",
+    "make_train",
+    "preset",
+    "run_training",
     "sample_tasks",
+    "search",
     "solve",
     "solve_two_stage",
+    "train_design",
 ]
