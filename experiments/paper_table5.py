@@ -34,8 +34,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from modarm_jax.api import default_library_path  # noqa: E402
+from modarm_jax.design_search import count_designs, pad_boxes, search  # noqa: E402
 from modarm_jax.library import load_library  # noqa: E402
-from modarm_jax.search import count_designs, pad_boxes, search  # noqa: E402
 from modarm_jax.tasks import (  # noqa: E402
     BASE_KEEPOUT,
     CELL,

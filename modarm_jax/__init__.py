@@ -8,11 +8,11 @@ from modarm_jax.api import (
     forward_kinematics,
 )
 from modarm_jax.chain import Chain
+from modarm_jax.design_search import GAConfig, SearchResult, beam_search, search
 from modarm_jax.errors import DesignError, LibraryError, ModarmError, TaskError
-from modarm_jax.evaluate import Evaluation, evaluate
+from modarm_jax.evaluation import Evaluation, evaluate
 from modarm_jax.ik import Boxes, IKConfig, IKParams, IKResult, solve, solve_two_stage
 from modarm_jax.library import Design, Library, Module, load_design, load_library
-from modarm_jax.search import GAConfig, SearchResult, beam_search, search
 from modarm_jax.tasks import Tasks, load_tasks, make_tasks, sample_tasks
 from modarm_jax.train import HParams, TrainConfig, make_train, run_training
 from modarm_jax.training import PRESETS, load_checkpoint, preset, train_design

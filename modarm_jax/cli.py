@@ -106,7 +106,7 @@ def cmd_library(args) -> int:
 def cmd_check(args) -> int:
     import jax
 
-    from modarm_jax.evaluate import evaluate
+    from modarm_jax.evaluation import evaluate
     from modarm_jax.ik import IKConfig
     from modarm_jax.library import load_design
     from modarm_jax.tasks import load_tasks
@@ -164,9 +164,9 @@ def cmd_export(args) -> int:
 
 
 def cmd_search(args) -> int:
+    from modarm_jax.design_search import report_markdown, search
     from modarm_jax.library import NMAX
     from modarm_jax.render import render_targets
-    from modarm_jax.search import report_markdown, search
     from modarm_jax.tasks import load_tasks
 
     if args.method != "ddqn" and args.checkpoint:

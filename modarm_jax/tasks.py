@@ -24,6 +24,7 @@ __all__ = [
     "load_tasks",
     "sample_tasks",
     "grid_to_boxes",
+    "tasks_occupancy",
     "tasks_to_json",
     "TASK_SPACE_LO",
     "TASK_SPACE_HI",
@@ -74,6 +75,20 @@ def grid_to_boxes(grid: np.ndarray) -> np.ndarray:
     idx = np.argwhere(np.asarray(grid, dtype=bool))
     lo = TASK_SPACE_LO + idx * CELL
     return np.stack([lo, lo + CELL], axis=1) if len(idx) else np.zeros((0, 2, 3))
+
+
+def tasks_occupancy(tasks: Tasks) -> np.ndarray:
+    """Occupancy grids [T, 8, 8, 4] bool of the tasks' obstacle boxes: the cells each active box
+    overlaps (with positive volume)."""
+    idx = np.stack(np.meshgrid(*(np.arange(n) for n in GRID_SHAPE), indexing="ij"), -1)
+    c_lo = TASK_SPACE_LO + idx * CELL  # [8,8,4,3]
+    c_hi = c_lo + CELL
+    lo, hi, m = (np.asarray(x) for x in (tasks.box_lo, tasks.box_hi, tasks.box_mask))
+    tol = 1e-9
+    over = np.all(
+        (lo[:, :, None, None, None] < c_hi - tol) & (hi[:, :, None, None, None] > c_lo + tol), -1
+    )  # [T,K,8,8,4]
+    return np.any(over & m[:, :, None, None, None], axis=1)
 
 
 def _cubes_to_boxes(centres: np.ndarray, edge: float) -> np.ndarray:

@@ -33,6 +33,7 @@ from modarm_jax.errors import ModarmError
 from modarm_jax.ik import IKConfig
 from modarm_jax.library import Library, load_library
 from modarm_jax.reach import make_reach_fn
+from modarm_jax.tasks import tasks_occupancy
 from modarm_jax.train import HParams, TrainConfig, TrainState, _jitted, run_training
 
 __all__ = [
@@ -133,7 +134,7 @@ def _tasks_fingerprint(tasks) -> str | None:
     import hashlib
 
     h = hashlib.sha256()
-    for x in (tasks.position, tasks.direction, _tasks_occupancy(tasks)):
+    for x in (tasks.position, tasks.direction, tasks_occupancy(tasks)):
         h.update(np.ascontiguousarray(np.asarray(x, np.float32)).tobytes())
     return h.hexdigest()[:16]
 
@@ -165,7 +166,7 @@ def make_design_env(
         task_set = TaskSet(
             target_pos=jnp.asarray(tasks.position, jnp.float32),
             target_dir=jnp.asarray(tasks.direction, jnp.float32),
-            occupancy=jnp.asarray(_tasks_occupancy(tasks)),
+            occupancy=jnp.asarray(tasks_occupancy(tasks)),
         )
     out = make_env(table, make_reach_fn(tables, ik_config), task_set=task_set), tables
     if tasks is None:
@@ -520,22 +521,6 @@ def greedy_designs(ck: Checkpoint, library: Library, tasks, env: Env | None = No
     if env is None:
         env, _ = make_design_env(library)
     task6 = jnp.concatenate([jnp.asarray(tasks.position), jnp.asarray(tasks.direction)], axis=1)
-    occ = jnp.asarray(_tasks_occupancy(tasks))
+    occ = jnp.asarray(tasks_occupancy(tasks))
     f = jax.jit(jax.vmap(lambda t, o: greedy_design(ck.state.params, env.table, t, o)))
     return np.asarray(f(task6.astype(jnp.float32), occ))
-
-
-def _tasks_occupancy(tasks) -> np.ndarray:
-    """Occupancy grids [T, 8, 8, 4] of the tasks' obstacle boxes (cells a box overlaps)."""
-    from modarm_jax.tasks import CELL, GRID_SHAPE, TASK_SPACE_LO
-
-    T = len(tasks)
-    occ = np.zeros((T, *GRID_SHAPE), bool)
-    idx = np.argwhere(np.ones(GRID_SHAPE))
-    lo = TASK_SPACE_LO + idx * CELL
-    hi = lo + CELL
-    for t in range(T):
-        for blo, bhi in tasks.boxes(t):
-            hit = np.all(lo < bhi - 1e-9, axis=1) & np.all(hi > blo + 1e-9, axis=1)
-            occ[t][tuple(idx[hit].T)] = True
-    return occ

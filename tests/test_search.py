@@ -17,10 +17,7 @@ import pytest
 import yourdfpy
 
 from modarm_jax.compiler import design_mjcf, export_mjcf, export_urdf
-from modarm_jax.errors import ModarmError, TaskError
-from modarm_jax.evaluate import evaluate
-from modarm_jax.library import load_design
-from modarm_jax.search import (
+from modarm_jax.design_search import (
     FINAL_IK,
     GAConfig,
     beam_search,
@@ -29,6 +26,9 @@ from modarm_jax.search import (
     search,
     task_features,
 )
+from modarm_jax.errors import ModarmError, TaskError
+from modarm_jax.evaluation import evaluate
+from modarm_jax.library import load_design
 from modarm_jax.tasks import make_tasks, tasks_to_json
 
 KNOWN = ("base", "roll", "pitch", "link_300", "gripper")
@@ -107,7 +107,7 @@ def test_same_seed_same_result(ga, tiny_library, tasks):
 
 
 def test_no_design_is_scored_twice(tiny_library, tasks, monkeypatch):
-    import modarm_jax.search as s
+    import modarm_jax.design_search as s
 
     real, seen = s._score_batch, []
 
@@ -204,7 +204,7 @@ def test_beam_search_follows_the_q_function(tiny_library, tasks, exhaustive):
 
 
 def test_ctrl_c_returns_the_best_so_far(tiny_library, tasks, monkeypatch):
-    import modarm_jax.search as s
+    import modarm_jax.design_search as s
 
     real, calls = s._score_batch, []
 
@@ -267,8 +267,8 @@ def test_network_q_fn_drives_the_beam_search(tiny_library, tasks):
     import jax
 
     from modarm_jax.assembly import module_tables
+    from modarm_jax.design_search import network_q_fn
     from modarm_jax.networks import QNetwork
-    from modarm_jax.search import network_q_fn
 
     M = len(tiny_library.modules)
     net = QNetwork(num_modules=M, hidden=16, embed=8)

@@ -138,7 +138,7 @@ def test_resume_refuses_another_config(full_run, tiny_library, capsys):
 def test_ddqn_search_with_the_checkpoint(full_run, tiny_library, tmp_path):
     from test_search import BATCH, KNOWN, MAXM, _fk
 
-    from modarm_jax.search import search
+    from modarm_jax.design_search import search
     from modarm_jax.tasks import make_tasks
 
     poses = [_fk(tiny_library, KNOWN, q) for q in ([0.5, 0.8], [-1.0, -0.6])]
@@ -187,7 +187,7 @@ def test_cli_train_all_plots_the_three_side_by_side(tiny_library, tmp_path):
 def test_ddqn_search_trains_on_the_spot(tiny_library):
     from test_search import BATCH, KNOWN, MAXM, _fk
 
-    from modarm_jax.search import search
+    from modarm_jax.design_search import search
     from modarm_jax.tasks import make_tasks
 
     poses = [_fk(tiny_library, KNOWN, q) for q in ([0.5, 0.8], [-1.0, -0.6])]

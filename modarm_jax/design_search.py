@@ -23,11 +23,11 @@ from flax import struct
 
 from modarm_jax.assembly import ModuleTables, module_tables
 from modarm_jax.errors import ModarmError
-from modarm_jax.evaluate import W_J, W_M, Evaluation, evaluate
+from modarm_jax.evaluation import W_J, W_M, Evaluation, evaluate
 from modarm_jax.ik import Boxes, IKConfig, IKParams
 from modarm_jax.library import NMAX, Library, load_library
 from modarm_jax.reach import reach_designs
-from modarm_jax.tasks import CELL, GRID_SHAPE, TASK_SPACE_LO, Tasks, load_tasks
+from modarm_jax.tasks import Tasks, load_tasks, tasks_occupancy
 
 __all__ = [
     "METHODS",
@@ -261,15 +261,7 @@ class TaskFeatures:
 def task_features(tasks: Tasks) -> TaskFeatures:
     """Task features of every task (occupancy grid cells over [-1,1]x[-1,1]x[0,1] m, 0.25 m)."""
     T = len(tasks)
-    idx = np.stack(np.meshgrid(*(np.arange(n) for n in GRID_SHAPE), indexing="ij"), -1)
-    c_lo = TASK_SPACE_LO + idx * CELL  # [8,8,4,3]
-    c_hi = c_lo + CELL
-    lo, hi, m = (np.asarray(x) for x in (tasks.box_lo, tasks.box_hi, tasks.box_mask))
-    tol = 1e-9
-    over = np.all(
-        (lo[:, :, None, None, None] < c_hi - tol) & (hi[:, :, None, None, None] > c_lo + tol), -1
-    )  # [T,K,8,8,4]
-    occ = np.any(over & m[:, :, None, None, None], axis=1)
+    occ = tasks_occupancy(tasks)
     task = np.concatenate([np.asarray(tasks.position), np.asarray(tasks.direction)], -1)
     return TaskFeatures(
         task=jnp.asarray(task.reshape(T, 6), jnp.float32), occupancy=jnp.asarray(occ)
