@@ -8,6 +8,7 @@ float64 numpy FK. Run: python experiments/bench_ik.py [--quick]
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -115,9 +116,12 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="small batches, one repeat")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--reseed-every", type=int, default=None, help="override IKConfig.reseed_every")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "ik_bench.json"))
     args = ap.parse_args()
     config = ik.IKConfig(floor=False)  # synthetic chains have no collision geometry
+    if args.reseed_every is not None:
+        config = dataclasses.replace(config, reseed_every=args.reseed_every)
     params = ik.IKParams(eps_p=EPS_P, eps_n=EPS_N)
     batches = [1, 256] if args.quick else [1, 256, 4096, 16384]
     repeats = 1 if args.quick else args.repeats
