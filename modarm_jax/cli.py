@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from modarm_jax.errors import ModarmError
+from modarm_jax.textfmt import format_table
 
 __all__ = ["main"]
 
@@ -40,17 +41,7 @@ def format_library(lib) -> str:
                 f"{off:.3f}" if off is not None else "-",
             )
         )
-    return _table(rows) + f"\n{len(lib.modules)} modules in {lib.path}"
-
-
-def _table(rows) -> str:
-    widths = [max(len(str(r[i])) for r in rows) for i in range(len(rows[0]))]
-    lines = []
-    for k, r in enumerate(rows):
-        lines.append("  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)).rstrip())
-        if k == 0:
-            lines.append("  ".join("-" * w for w in widths))
-    return "\n".join(lines)
+    return format_table(rows) + f"\n{len(lib.modules)} modules in {lib.path}"
 
 
 def format_evaluation(ev, tasks, d: int = 0) -> str:
@@ -95,7 +86,7 @@ def format_evaluation(ev, tasks, d: int = 0) -> str:
         f"\nreached {int(ev.reached[d].sum())}/{len(tasks)} tasks; "
         f"score sum_i F(C,T_i) = {total:.3f} (F = 10*reach - W_J*N_J - W_M*M)"
     )
-    return head + _table(rows) + tail
+    return head + format_table(rows) + tail
 
 
 def cmd_library(args) -> int:

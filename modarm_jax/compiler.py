@@ -235,10 +235,8 @@ def _add_obstacles(world: ET.Element, obstacles: np.ndarray | None) -> None:
 
 def module_mjcf(module: Module) -> str:
     """MJCF of a single module at the origin (input frame = world), joints at 0 free to move."""
-    from modarm_jax.library import Design as _D
-
-    fake = _D(names=(module.name,), modules=(module,))
-    return design_mjcf(fake, model_name=module.name)
+    single = Design(names=(module.name,), modules=(module,))
+    return design_mjcf(single, model_name=module.name)
 
 
 # ---------------------------------------------------------------- template (slot) model

@@ -28,6 +28,7 @@ from modarm_jax.ik import Boxes, IKConfig, IKParams
 from modarm_jax.library import NMAX, Library, load_library
 from modarm_jax.reach import reach_designs
 from modarm_jax.tasks import Tasks, load_tasks, tasks_occupancy
+from modarm_jax.textfmt import format_table
 
 __all__ = [
     "METHODS",
@@ -946,18 +947,6 @@ def _candidate(ev: Evaluation, i: int, search_score: float) -> Candidate:
 # ------------------------------------------------------------------------------ formatting
 
 
-def _table(rows, sep: str = "  ", md: bool = False) -> str:
-    widths = [max(len(str(r[i])) for r in rows) for i in range(len(rows[0]))]
-    lines = []
-    for k, r in enumerate(rows):
-        cells = [str(c).ljust(w) for c, w in zip(r, widths, strict=True)]
-        lines.append(("| " + " | ".join(cells) + " |") if md else sep.join(cells).rstrip())
-        if k == 0:
-            dash = ["-" * w for w in widths]
-            lines.append(("| " + " | ".join(dash) + " |") if md else sep.join(dash))
-    return "\n".join(lines)
-
-
 def _task_rows(r: SearchResult) -> list[tuple]:
     fail = {f.task: f for f in r.failures}
     rows = [
@@ -1013,9 +1002,9 @@ def _summary(r: SearchResult) -> str:
 
 
 def _format_result(r: SearchResult) -> str:
-    parts = [_summary(r), _table(_task_rows(r))]
+    parts = [_summary(r), format_table(_task_rows(r))]
     if r.runners_up:
-        parts.append("top designs (final two-stage check):\n" + _table(_runner_rows(r)))
+        parts.append("top designs (final two-stage check):\n" + format_table(_runner_rows(r)))
     parts += list(r.notes)
     return "\n\n".join(parts)
 
@@ -1032,11 +1021,11 @@ def report_markdown(r: SearchResult, how: str = "") -> str:
         "",
         "## Tasks",
         "",
-        _table(_task_rows(r), md=True),
+        format_table(_task_rows(r), md=True),
         "",
         "## Top designs",
         "",
-        _table(_runner_rows(r), md=True),
+        format_table(_runner_rows(r), md=True),
         "",
         "## How it was obtained",
         "",

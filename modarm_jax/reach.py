@@ -15,7 +15,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from modarm_jax.assembly import ModuleTables, assemble_chain
-from modarm_jax.ik import Boxes, Grid, IKConfig, IKParams, solve
+from modarm_jax.ik import Boxes, Grid, IKConfig, IKParams, _grid_collides, solve
 from modarm_jax.tasks import CELL, GRID_SHAPE, TASK_SPACE_LO
 
 __all__ = ["DesignScores", "reach_designs", "make_reach_fn", "grid_boxes", "design_cost"]
@@ -98,6 +98,8 @@ def make_reach_fn(tables: ModuleTables, config: IKConfig = IKConfig(restarts=4))
         chain = assemble_chain(tables, modules)
         prm = IKParams(eps_p=params.eps_p, eps_n=params.eps_n)
         res = solve(chain, target_pos[None], target_dir[None], key, Grid(occupancy), config, prm)
-        return res.reached[0] & ~_inside(target_pos, grid_boxes(occupancy))
+        # a target inside (or on the boundary of) an occupied cell is unreachable
+        inside = _grid_collides(target_pos[None], jnp.full((1,), 1e-6), Grid(occupancy))
+        return res.reached[0] & ~inside
 
     return reach_fn

@@ -513,7 +513,6 @@ def plot_training(
 
 def greedy_designs(ck: Checkpoint, library: Library, tasks, env: Env | None = None) -> np.ndarray:
     """The greedy policy's design for each task (module indices [T, Nmax], -1 padded)."""
-    from modarm_jax.reach import grid_boxes  # noqa: F401  (tasks carry boxes, not grids)
     from modarm_jax.train import greedy_design
 
     if ck.state is None:
