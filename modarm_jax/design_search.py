@@ -276,25 +276,74 @@ class _Sets(NamedTuple):
     bases: tuple[str, ...]
     middles: tuple[str, ...]
     ends: tuple[str, ...]
+    nxt: dict[str, frozenset[str]] | None = None  # connector rules: name -> names that fit after
 
 
 def _sets(library: Library) -> _Sets:
+    nxt = None
+    if library.has_connector_rules:
+        F, names = library.follow_matrix, library.names
+        nxt = {a: frozenset(b for j, b in enumerate(names) if F[i, j]) for i, a in enumerate(names)}
     return _Sets(
         bases=tuple(m.name for m in library.modules if m.kind == "base"),
         middles=tuple(m.name for m in library.modules if m.kind != "base" and not m.end_effector),
         ends=tuple(m.name for m in library.modules if m.kind != "base" and m.end_effector),
+        nxt=nxt,
     )
 
 
+def _fits(s: _Sets, d: Sequence[str]) -> bool:
+    """Every neighbouring pair of d fits by the connector rules (True without rules)."""
+    return s.nxt is None or all(b in s.nxt[a] for a, b in itertools.pairwise(d))
+
+
 def count_designs(library: Library, max_modules: int) -> int:
-    """Number of valid complete designs with 2..max_modules modules (base, middles, end)."""
+    """Number of valid complete designs with 2..max_modules modules (base, middles, end),
+    respecting the library's connector rules."""
     s = _sets(library)
+    if (nxt := s.nxt) is not None:
+        total, ways = 0, dict.fromkeys(s.bases, 1)  # ways: prefixes ending in each module
+        for _ in range(max_modules - 1):
+            total += sum(w for a, w in ways.items() for e in s.ends if e in nxt[a])
+            step: dict[str, int] = {}
+            for a, w in ways.items():
+                for m in nxt[a].intersection(s.middles):
+                    step[m] = step.get(m, 0) + w
+            ways = step
+        return total
     return len(s.bases) * len(s.ends) * sum(len(s.middles) ** k for k in range(max_modules - 1))
 
 
+def _enumerate_fitting(s: _Sets, max_modules: int) -> Iterator[tuple[str, ...]]:
+    """enumerate_designs under connector rules: the same order, pruned depth-first."""
+    nxt = s.nxt
+    assert nxt is not None
+
+    def mids(prev: str, k: int) -> Iterator[tuple[str, ...]]:
+        if k == 0:
+            yield ()
+            return
+        for m in s.middles:
+            if m in nxt[prev]:
+                for rest in mids(m, k - 1):
+                    yield (m, *rest)
+
+    for k in range(max_modules - 1):
+        for base in s.bases:
+            for mid in mids(base, k):
+                last = mid[-1] if mid else base
+                for end in s.ends:
+                    if end in nxt[last]:
+                        yield (base, *mid, end)
+
+
 def enumerate_designs(library: Library, max_modules: int) -> Iterator[tuple[str, ...]]:
-    """Every valid complete design up to max_modules modules, shortest first."""
+    """Every valid complete design up to max_modules modules, shortest first (respecting the
+    library's connector rules)."""
     s = _sets(library)
+    if s.nxt is not None:
+        yield from _enumerate_fitting(s, max_modules)
+        return
     for k in range(max_modules - 1):
         for base in s.bases:
             for mid in itertools.product(s.middles, repeat=k):
@@ -303,11 +352,39 @@ def enumerate_designs(library: Library, max_modules: int) -> Iterator[tuple[str,
 
 
 def random_design(rng: np.random.Generator, library: Library, max_modules: int) -> tuple[str, ...]:
-    """A uniformly random valid design: length uniform in 2..max_modules, modules uniform."""
+    """A uniformly random valid design: length uniform in 2..max_modules, modules uniform.
+    With connector rules: length uniform among the feasible ones, each module uniform among
+    those that fit after the previous one and can still be completed."""
     return _random_design(rng, _sets(library), max_modules)
 
 
+def _random_fitting(rng, s: _Sets, max_modules: int) -> tuple[str, ...]:
+    nxt = s.nxt
+    assert nxt is not None
+    ends, mids = frozenset(s.ends), frozenset(s.middles)
+    # fin[j]: modules after which exactly j more middles and an end-effector can follow
+    fin = [frozenset(a for a in (*s.bases, *s.middles) if nxt[a] & ends)]
+    for _ in range(max_modules - 2):
+        fin.append(frozenset(a for a in (*s.bases, *s.middles) if nxt[a] & mids & fin[-1]))
+    ks = [k for k in range(max_modules - 1) if any(b in fin[k] for b in s.bases)]
+    if not ks:
+        raise ModarmError(
+            f"the connector rules allow no complete design of up to {max_modules} modules"
+        )
+    k = ks[int(rng.integers(len(ks)))]
+    bases = [b for b in s.bases if b in fin[k]]
+    d = [bases[int(rng.integers(len(bases)))]]
+    for j in range(k, 0, -1):
+        cands = [m for m in s.middles if m in nxt[d[-1]] and m in fin[j - 1]]
+        d.append(cands[int(rng.integers(len(cands)))])
+    last = [e for e in s.ends if e in nxt[d[-1]]]
+    d.append(last[int(rng.integers(len(last)))])
+    return tuple(d)
+
+
 def _random_design(rng, s: _Sets, max_modules: int) -> tuple[str, ...]:
+    if s.nxt is not None:
+        return _random_fitting(rng, s, max_modules)
     k = int(rng.integers(0, max_modules - 1)) if s.middles else 0
     mids = [s.middles[i] for i in rng.integers(0, max(1, len(s.middles)), size=k)]
     return (s.bases[rng.integers(len(s.bases))], *mids, s.ends[rng.integers(len(s.ends))])
@@ -412,7 +489,34 @@ def _run_random(sc: _Scorer, library: Library, max_modules: int, rng) -> None:
         _score(sc, batch)
 
 
+def _mutate_fitting(rng, d: tuple[str, ...], s: _Sets, max_modules: int) -> tuple[str, ...]:
+    """_mutate under connector rules: an op uniform among those with a fitting result, then a
+    result uniform among that op's fitting ones (d itself when none fits)."""
+    ok = s.nxt
+    assert ok is not None
+    n = len(d)
+    ins, dele, repl = [], [], []
+    if n < max_modules:
+        for p in range(1, n):
+            ins += [(*d[:p], m, *d[p:]) for m in s.middles if m in ok[d[p - 1]] and d[p] in ok[m]]
+    for p in range(1, n - 1):
+        if d[p + 1] in ok[d[p - 1]]:
+            dele.append((*d[:p], *d[p + 1 :]))
+    for p in range(n):
+        pool = s.bases if p == 0 else s.ends if p == n - 1 else s.middles
+        for x in pool:
+            if x != d[p] and (p == 0 or x in ok[d[p - 1]]) and (p == n - 1 or d[p + 1] in ok[x]):
+                repl.append((*d[:p], x, *d[p + 1 :]))
+    live = [c for c in (ins, dele, repl) if c]
+    if not live:
+        return d
+    pick = live[int(rng.integers(len(live)))]
+    return pick[int(rng.integers(len(pick)))]
+
+
 def _mutate(rng, d: tuple[str, ...], s: _Sets, max_modules: int) -> tuple[str, ...]:
+    if s.nxt is not None:
+        return _mutate_fitting(rng, d, s, max_modules)
     base, mids, end = d[0], list(d[1:-1]), d[-1]
     ops = ["replace"]
     if s.middles and len(d) < max_modules:
@@ -435,10 +539,21 @@ def _mutate(rng, d: tuple[str, ...], s: _Sets, max_modules: int) -> tuple[str, .
     return (base, *mids, end)
 
 
-def _crossover(rng, a: tuple[str, ...], b: tuple[str, ...], max_modules: int) -> tuple[str, ...]:
+def _crossover(
+    rng, a: tuple[str, ...], b: tuple[str, ...], max_modules: int, s: _Sets | None = None
+) -> tuple[str, ...]:
     """One-point crossover on the middle parts: a's base and middles up to a cut, then b's
-    middles from a cut and b's end-effector (length capped at max_modules)."""
+    middles from a cut and b's end-effector (length capped at max_modules). With connector
+    rules (s.nxt) the cut pair is uniform among those giving a fitting child (else a)."""
     ma, mb = a[1:-1], b[1:-1]
+    if s is not None and s.nxt is not None:
+        kids = [
+            c
+            for i in range(len(ma) + 1)
+            for j in range(len(mb) + 1)
+            if _fits(s, c := (a[0], *(ma[:i] + mb[j:])[: max_modules - 2], b[-1]))
+        ]
+        return kids[int(rng.integers(len(kids)))] if kids else a
     i = int(rng.integers(len(ma) + 1))
     j = int(rng.integers(len(mb) + 1))
     mids = (ma[:i] + mb[j:])[: max_modules - 2]
@@ -477,7 +592,7 @@ def _run_ga(sc: _Scorer, library: Library, max_modules: int, rng, cfg: GAConfig)
                 break
             a = tournament()
             c = (
-                _crossover(rng, a, tournament(), max_modules)
+                _crossover(rng, a, tournament(), max_modules, s)
                 if rng.random() < cfg.crossover_rate
                 else a
             )
@@ -525,6 +640,7 @@ def beam_search(
     beam_width: int = 8,
     max_modules: int = NMAX,
     max_candidates: int | None = None,
+    follow: np.ndarray | None = None,
 ) -> BeamResult:
     """Q-guided beam search over partial designs.
 
@@ -533,15 +649,16 @@ def beam_search(
     beam_width (padded with copies), so a jitted q_fn compiles once. Each step expands every
     partial design in the beam by every valid module (base first, then non-bases; at the last
     slot only end-effectors); children ending in an end-effector are complete candidates, the
-    best beam_width incomplete children (by Q) form the next beam. Returns up to
-    max_candidates complete designs sorted by Q."""
+    best beam_width incomplete children (by Q) form the next beam. follow: optional [M,M] bool
+    connector rules (Library.follow_matrix): after module i only modules j with follow[i, j].
+    Returns up to max_candidates complete designs sorted by Q."""
     if beam_width < 1:
         raise ModarmError(f"beam_search: beam_width must be >= 1, got {beam_width}")
     feats = tasks if isinstance(tasks, TaskFeatures) else task_features(tasks)
     is_base = np.asarray(tables.is_base)
     is_end = np.asarray(tables.is_end_effector)
     M = is_base.shape[0]
-    beam = [((), 0.0)]
+    beam: list[tuple[tuple[int, ...], float]] = [((), 0.0)]
     done: dict[tuple[int, ...], float] = {}
     for depth in range(max_modules):
         if not beam:
@@ -563,6 +680,8 @@ def beam_search(
                 mask = ~is_base & is_end
             else:
                 mask = ~is_base
+            if follow is not None and depth > 0:
+                mask = mask & np.asarray(follow, bool)[d[-1]]
             for a in np.flatnonzero(mask):
                 child = (*d, int(a))
                 if is_end[a]:
@@ -600,8 +719,11 @@ def _run_ddqn(
 ) -> None:
     """Score the greedy design (beam width 1) first, then the beam's designs in Q order, up to
     the budget."""
-    greedy = beam_search(q_fn, sc.tables, feats, 1, max_modules, max_candidates=1)
-    res = beam_search(q_fn, sc.tables, feats, beam_width, max_modules, max_candidates=sc.budget)
+    fol = library.follow_matrix if library.has_connector_rules else None
+    greedy = beam_search(q_fn, sc.tables, feats, 1, max_modules, max_candidates=1, follow=fol)
+    res = beam_search(
+        q_fn, sc.tables, feats, beam_width, max_modules, max_candidates=sc.budget, follow=fol
+    )
     rows = [*greedy.modules, *res.modules]
     names = [tuple(library.names[i] for i in row if i >= 0) for row in rows]
     _score(sc, names)

@@ -51,12 +51,15 @@ CELL_SIZE = 0.25  # [m]
 
 @struct.dataclass
 class ModuleTable:
-    """Per-module arrays [M]: is_base bool, is_end_effector bool, mass [kg], num_joints int32."""
+    """Per-module arrays [M]: is_base bool, is_end_effector bool, mass [kg], num_joints int32;
+    follow: optional [M, M] bool connector rules (Library.follow_matrix: module j may be attached
+    after module i), None = every pair fits."""
 
     is_base: jax.Array
     is_end_effector: jax.Array
     mass: jax.Array
     num_joints: jax.Array
+    follow: jax.Array | None = None
 
     @property
     def num_modules(self) -> int:
@@ -170,9 +173,12 @@ def make_env(
     reach_fn: ReachFn,
     num_slots: int = NUM_SLOTS,
     task_set: TaskSet | None = None,
+    reach_batch_fn: Callable | None = None,
 ) -> Env:
     """Build the environment for a module library `table` and a jittable `reach_fn`. Episodes
-    draw random tasks (EnvParams bounds, p_o), or uniformly from `task_set` when given."""
+    draw random tasks (EnvParams bounds, p_o), or uniformly from `task_set` when given.
+    reach_batch_fn: optional batched reach_fn (keys [K], modules [K,N], ... -> [K] bool) that
+    step_batch uses instead of vmap(reach_fn); it must agree with reach_fn lane by lane."""
     m = table.num_modules
 
     def action_mask(config: jax.Array) -> jax.Array:
@@ -180,6 +186,8 @@ def make_env(
         last = config[jnp.clip(n - 1, 0, num_slots - 1)]
         last_ee = (n > 0) & table.is_end_effector[jnp.clip(last, 0, m - 1)]
         mask = jnp.where(n == 0, table.is_base, ~table.is_base)
+        if table.follow is not None:  # connector rules: only modules that fit after the last
+            mask = mask & ((n == 0) | table.follow[jnp.clip(last, 0, m - 1)])
         return mask & ~last_ee & (n < num_slots)
 
     def observe(state: EnvState) -> Obs:
@@ -263,10 +271,11 @@ def make_env(
     def step_batch(keys: jax.Array, states: EnvState, actions: jax.Array, params: EnvParams):
         """`step` over a batch [E] of envs (same results as vmap(step)), but the reach test runs
         only for the envs that just added an end-effector: they are packed into groups of
-        K = ceil(E/4) lanes and solved group by group (a loop whose trip count is the number of
-        groups needed), instead of solving all E every step."""
+        K = min(E, max(4, ceil(E/8))) lanes and solved group by group (a loop whose trip count
+        is the number of groups needed), instead of solving all E every step. (About 1 in 9
+        steps ends an episode under a random policy, so one group is usually enough.)"""
         E = actions.shape[0]
-        K = max(1, -(-E // 4))
+        K = min(E, max(4, -(-E // 8)))
         kr = jax.vmap(jax.random.split)(keys)
         k_reach, k_reset = kr[:, 0], kr[:, 1]
         config, valid, done_ee, done_fail = jax.vmap(_advance)(states, actions)
@@ -274,7 +283,7 @@ def make_env(
         count = jnp.sum(done_ee)
         pad = (-E) % K
         order = jnp.concatenate([order, jnp.zeros((pad,), order.dtype)])
-        reach_v = jax.vmap(reach_fn, in_axes=(0, 0, 0, 0, 0, None))
+        reach_v = reach_batch_fn or jax.vmap(reach_fn, in_axes=(0, 0, 0, 0, 0, None))
 
         def group(i, reached):
             idx = jax.lax.dynamic_slice(order, (i * K,), (K,))

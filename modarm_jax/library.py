@@ -4,6 +4,7 @@ Convention (library/README.md has the full text): a virtual link `interface_in` 
 every non-base module, `interface_out` is the output interface, end-effectors end in a `tool`
 link; assembly makes `interface_out` of module i-1 coincide with `interface_in` of module i.
 Joints on the path from the root to the output/tool are fixed or revolute with limits.
+Optional connector rules in `library.json` restrict which module may follow which.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import logging
 import xml.etree.ElementTree as ET
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +22,7 @@ import numpy as np
 from modarm_jax.errors import DesignError, LibraryError
 
 __all__ = [
+    "Connector",
     "Geom",
     "LinkInfo",
     "PathJoint",
@@ -124,16 +127,75 @@ class Design:
         return len(self.names)
 
 
+GENDERS = {"m": "m", "male": "m", "f": "f", "female": "f", "h": "h", "hermaphroditic": "h"}
+
+
+@dataclass(frozen=True)
+class Connector:
+    """One interface of a module for the connector rules (Timor's connector: type, size, gender).
+
+    Two connectors fit when type and size are equal and the genders pair: m-f, f-m or h-h
+    (the rule of timor-python's `Connector.connects` / `Gender.connects`). size is a tuple of
+    numbers (or strings) compared exactly, e.g. (0.08,) for an 80 mm flange."""
+
+    type: str = ""
+    size: tuple = ()
+    gender: str = "h"  # "m" | "f" | "h"
+
+    def fits(self, other: Connector) -> bool:
+        if self.type != other.type or self.size != other.size:
+            return False
+        if "h" in (self.gender, other.gender):
+            return self.gender == other.gender
+        return self.gender != other.gender
+
+    def to_json(self) -> dict:
+        return {"type": self.type, "size": list(self.size), "gender": self.gender}
+
+    def __str__(self) -> str:
+        return f"type {self.type!r} size {list(self.size)} gender {self.gender!r}"
+
+
 @dataclass(frozen=True)
 class Library:
-    """A set of modules loaded from a folder of URDF files."""
+    """A set of modules loaded from a folder of URDF files.
+
+    connectors: optional connector rules, module name -> {"in": Connector, "out": Connector};
+    a module (or side) without an entry fits anything, so a library without rules allows every
+    pair (the kind rules of `design` still apply)."""
 
     path: Path
     modules: tuple[Module, ...]
     max_joints_per_module: int = 1
+    connectors: dict[str, dict[str, Connector]] = field(default_factory=dict, compare=False)
 
     def __post_init__(self):
         object.__setattr__(self, "_by_name", {m.name: m for m in self.modules})
+
+    @property
+    def has_connector_rules(self) -> bool:
+        return bool(self.connectors)
+
+    def can_follow(self, prev_name: str, next_name: str) -> bool:
+        """True when module `next_name` may be attached after `prev_name` by the connector
+        rules (True for every pair without rules; kinds are not checked here)."""
+        _ = self[prev_name], self[next_name]  # unknown names raise DesignError
+        out = self.connectors.get(prev_name, {}).get("out")
+        inp = self.connectors.get(next_name, {}).get("in")
+        return out is None or inp is None or out.fits(inp)
+
+    @cached_property
+    def follow_matrix(self) -> np.ndarray:
+        """[M, M] bool (read-only), library order: [i, j] True when module j may be attached
+        after module i by the connector rules (all True without rules)."""
+        names = self.names
+        F = np.ones((len(names), len(names)), bool)
+        if self.connectors:
+            for i, a in enumerate(names):
+                for j, b in enumerate(names):
+                    F[i, j] = self.can_follow(a, b)
+        F.setflags(write=False)
+        return F
 
     @property
     def names(self) -> list[str]:
@@ -178,6 +240,16 @@ class Library:
             raise DesignError(
                 f"design does not end with an end-effector (last module {names[-1]!r})"
             )
+        for i in range(1, len(names)):
+            if not self.can_follow(names[i - 1], names[i]):
+                out = self.connectors[names[i - 1]]["out"]
+                inp = self.connectors[names[i]]["in"]
+                raise DesignError(
+                    f"module {names[i]!r} at position {i} cannot follow {names[i - 1]!r}: the "
+                    f"output connector of {names[i - 1]!r} ({out}) does not fit the input "
+                    f"connector of {names[i]!r} ({inp}); connectors fit when type and size are "
+                    "equal and the genders pair m-f or h-h"
+                )
         return Design(names=names, modules=mods)
 
 
@@ -427,9 +499,69 @@ def _topological(root: str, joints: Iterable) -> list:
     return out
 
 
+def _parse_connector(manifest: Path, where: str, spec) -> Connector:
+    if not isinstance(spec, dict):
+        raise LibraryError(f"{manifest}: {where}: must be an object, got {spec!r}")
+    unknown = sorted(set(spec) - {"type", "size", "gender"})
+    if unknown:
+        raise LibraryError(f"{manifest}: {where}: unknown keys {unknown} (type, size, gender)")
+    ctype = spec.get("type", "")
+    if not isinstance(ctype, str):
+        raise LibraryError(f"{manifest}: {where}.type: must be a string, got {ctype!r}")
+    size = spec.get("size", [])
+    if isinstance(size, int | float) and not isinstance(size, bool):
+        size = [size]
+    if not isinstance(size, list) or not all(
+        isinstance(x, int | float | str) and not isinstance(x, bool) for x in size
+    ):
+        raise LibraryError(
+            f"{manifest}: {where}.size: must be a list of numbers or strings, got {size!r}"
+        )
+    gender = spec.get("gender", "h")
+    if gender not in GENDERS:
+        raise LibraryError(
+            f"{manifest}: {where}.gender: must be one of m, f, h (male, female, "
+            f"hermaphroditic), got {gender!r}"
+        )
+    size_t = tuple(float(x) if isinstance(x, int | float) else x for x in size)
+    return Connector(type=ctype, size=size_t, gender=GENDERS[gender])
+
+
+def _parse_connectors(manifest: Path, data, modules: Sequence[Module]) -> dict:
+    """The optional "connectors" section of library.json: {module name: {"in": {...},
+    "out": {...}}} with each side {"type": str, "size": [numbers], "gender": "m"|"f"|"h"}."""
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise LibraryError(f"{manifest}: connectors: must be an object keyed by module name")
+    by_name = {m.name: m for m in modules}
+    rules: dict[str, dict[str, Connector]] = {}
+    for name, sides in data.items():
+        where = f"connectors.{name}"
+        if name not in by_name:
+            raise LibraryError(
+                f"{manifest}: {where}: no module {name!r} in the library "
+                f"(modules: {', '.join(sorted(by_name))})"
+            )
+        if not isinstance(sides, dict) or not set(sides) <= {"in", "out"}:
+            raise LibraryError(
+                f'{manifest}: {where}: must be an object with "in" and/or "out", got {sides!r}'
+            )
+        m = by_name[name]
+        if "in" in sides and m.kind == "base":
+            raise LibraryError(f"{manifest}: {where}.in: {name!r} is a base (no input interface)")
+        if "out" in sides and m.end_effector:
+            raise LibraryError(
+                f"{manifest}: {where}.out: {name!r} is an end-effector (no output interface)"
+            )
+        rules[name] = {k: _parse_connector(manifest, f"{where}.{k}", v) for k, v in sides.items()}
+    return rules
+
+
 def load_library(path: str | Path = "library") -> Library:
     """Load every `*.urdf` in a folder (plus an optional `library.json` with settings such as
-    {"max_joints_per_module": 2}); raises LibraryError naming file, element and value."""
+    {"max_joints_per_module": 2} and connector rules, see `_parse_connectors` and
+    library/README.md); raises LibraryError naming file, element and value."""
     path = Path(path)
     if not path.is_dir():
         raise LibraryError(f"{path}: library folder does not exist")
@@ -464,7 +596,10 @@ def load_library(path: str | Path = "library") -> Library:
         raise LibraryError(
             f"{path}: the library has no end-effector (a URDF with a {TOOL_LINK!r} link)"
         )
-    return Library(path=path, modules=tuple(modules), max_joints_per_module=max_joints)
+    connectors = _parse_connectors(manifest, settings.get("connectors"), modules)
+    return Library(
+        path=path, modules=tuple(modules), max_joints_per_module=max_joints, connectors=connectors
+    )
 
 
 def load_design(path: str | Path, library: Library) -> Design:
