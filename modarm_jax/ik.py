@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -46,7 +46,10 @@ class IKConfig:
     parallel starts per target; reseed_every: lanes that are neither a valid solution nor still
     converging inside the limits get a fresh start every this many iterations (0: never).
     stage2_*: used by solve_two_stage for the targets the first stage failed. floor: the plane
-    z = 0 is an obstacle for every collision sphere moved by a joint.
+    z = 0 is an obstacle for every collision sphere moved by a joint. collision_candidates:
+    per target, only the this many restarts with the smallest task error inside the limits
+    get the (costly) collision check; a target is reported unreached when all of them collide
+    even if a worse restart was free. 0 (or >= restarts) checks every restart.
     """
 
     iterations: int = 96
@@ -56,6 +59,7 @@ class IKConfig:
     stage2_iterations: int = 48
     stage2_min_batch: int = 64
     floor: bool = True
+    collision_candidates: int = 2
 
 
 @struct.dataclass
@@ -122,6 +126,16 @@ class _SoAChain(NamedTuple):
 class _Targets(NamedTuple):
     p: tuple  # 3 arrays [B] [m]
     n: tuple  # 3 arrays [B], unit
+
+
+def _pack(tree) -> tuple[jax.Array, Any]:
+    """Stack the equally shaped leaves of a pytree into one array [F, ...]."""
+    leaves, treedef = jax.tree.flatten(tree)
+    return jnp.stack(leaves), treedef
+
+
+def _unpack(packed: jax.Array, treedef) -> Any:
+    return jax.tree.unflatten(treedef, [packed[i] for i in range(packed.shape[0])])
 
 
 def _soa_chain(chain: Chain) -> _SoAChain:
@@ -391,7 +405,9 @@ def solve(
     """Solve B position + tool-direction targets by batched DLS with restarts (jittable).
 
     chain: one unbatched Chain shared by all targets, or a Chain with leading axis B.
-    target_pos [B,3] [m], target_dir [B,3] (normalised here); key: PRNG key for the starts.
+    target_pos [B,3] [m], target_dir [B,3] (normalised here); key: PRNG key for the starts,
+    or one key per target ([B] typed keys or [B,2] raw): then target b gets exactly the starts a
+    one-target solve with key b would get, so batching envs does not change their answers.
     boxes: None, shared Boxes [K], or per-target Boxes [B,K]; or a Grid (shared [nx,ny,nz] or
     per-target [B,nx,ny,nz]). Returns the best restart per target.
     """
@@ -418,7 +434,13 @@ def solve(
         tuple(target_pos[:, i] for i in range(3)), tuple(target_dir[:, i] for i in range(3))
     )
 
-    u0 = jax.random.uniform(key, (S, R, B), jnp.float32)
+    key = jnp.asarray(key)
+    typed = jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)
+    if key.ndim == (1 if typed else 2):  # per-target keys
+        u0 = jax.vmap(lambda k: jax.random.uniform(k, (S, R, 1), jnp.float32))(key)
+        u0 = jnp.moveaxis(u0[..., 0], 0, -1)  # [S, R, B]
+    else:
+        u0 = jax.random.uniform(key, (S, R, B), jnp.float32)
     u0 = tuple(u0[k] for k in range(S))
     q = tuple(_seed(u0[k], c, k) for k in range(S))
     if S == 0:  # a fixed tool: only the check
@@ -429,10 +451,27 @@ def solve(
         every = config.reseed_every if config.reseed_every > 0 else config.iterations
         rounds = -(-config.iterations // every)  # iterations rounded up to whole rounds
 
+        # Loop invariants go into the loops packed as a few arrays and are sliced inside the
+        # bodies (where the slices fuse into the kernels): hundreds of separate [B]-shaped
+        # loop operands cost XLA:CPU far more per iteration than the maths at small batches.
+        cp, c_def = _pack(c) if per_target else (c, None)
+        tp, t_def = _pack(t)
+        up = jnp.stack(u0)
+
+        def inv():
+            cc = _unpack(cp, c_def) if per_target else cp
+            return cc, _unpack(tp, t_def)
+
+        def dls(i, q):
+            cc, tt = inv()
+            return dls_step(q, cc, tt, params)
+
         def round_body(rnd, carry):
-            q = jax.lax.fori_loop(0, every, lambda i, q: dls_step(q, c, t, params), carry[:S])
+            q = jax.lax.fori_loop(0, every, dls, carry[:S])
             rnd = rnd + 1
-            return _reseed(q, c, t, params, u0, rnd.astype(jnp.float32), rnd == rounds)
+            cc, tt = inv()
+            uu = tuple(up[k] for k in range(S))
+            return _reseed(q, cc, tt, params, uu, rnd.astype(jnp.float32), rnd == rounds)
 
         zeros = jnp.zeros((R, B), jnp.float32)
         out = jax.lax.fori_loop(0, rounds, round_body, (*q, zeros, zeros, zeros))
@@ -441,6 +480,24 @@ def solve(
     pos_err = jnp.sqrt(pe2)
     q_lanes = jnp.stack(q, axis=-1) if S > 0 else jnp.zeros((R, B, 0), jnp.float32)
     chain_axis = 0 if per_target else None
+    err = jnp.maximum(pos_err / params.eps_p, dir_err / params.eps_n)
+    C = config.collision_candidates
+    if (boxes is not None or config.floor) and 0 < C < R:
+        # candidates: the first C restarts (in restart order, so that float rounding cannot
+        # reorder equally good ones) meeting the tolerances inside the limits, then the ones
+        # with the smallest error inside the limits, then the rest
+        tol_ok = (pos_err <= params.eps_p) & (dir_err <= params.eps_n) & within
+        order = jnp.arange(R, dtype=jnp.float32)[:, None]
+        rank = jnp.where(tol_ok, order, jnp.where(within, 1e3 + err, 1e9 + err))
+        cand = jnp.sort(jnp.argsort(rank, axis=0)[:C], axis=0)  # [C, B], restart order
+
+        def take(x):
+            return jnp.take_along_axis(x, cand.reshape(C, B, *([1] * (x.ndim - 2))), axis=0)
+
+        q_lanes, pos_err, dir_err, within, err = (
+            take(x) for x in (q_lanes, pos_err, dir_err, within, err)
+        )
+        R = C
     if boxes is None and not config.floor:
         free = jnp.ones((R, B), bool)
     else:
@@ -458,7 +515,6 @@ def solve(
         f = jax.vmap(f, in_axes=(None, 0, None))  # over restarts
         free = f(chain, q_lanes, boxes)
     ok = (pos_err <= params.eps_p) & (dir_err <= params.eps_n) & within & free
-    err = jnp.maximum(pos_err / params.eps_p, dir_err / params.eps_n)
     score = jnp.where(ok, -1.0, err + jnp.where(within & free, 0.0, 1e6))
     best = jnp.argmin(score, axis=0)  # [B]
 

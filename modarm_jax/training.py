@@ -32,7 +32,7 @@ from modarm_jax.env import Env, EnvParams, ModuleTable, TaskSet, make_env
 from modarm_jax.errors import ModarmError
 from modarm_jax.ik import IKConfig
 from modarm_jax.library import Library, load_library
-from modarm_jax.reach import make_reach_fn
+from modarm_jax.reach import make_reach_batch_fn, make_reach_fn
 from modarm_jax.tasks import tasks_occupancy
 from modarm_jax.train import HParams, TrainConfig, TrainState, _jitted, run_training
 
@@ -151,7 +151,8 @@ def make_design_env(
     With `tasks` (a Tasks), episodes draw from those tasks (obstacle boxes become the grid
     cells they overlap) instead of random ones. Without tasks the env is cached per library
     folder, module list and IK config, so repeated runs reuse their compiled programs."""
-    cache_key = (str(Path(library.path).resolve()), tuple(library.names), ik_config)
+    rules = library.follow_matrix.tobytes() if library.has_connector_rules else None
+    cache_key = (str(Path(library.path).resolve()), tuple(library.names), rules, ik_config)
     if tasks is None and cache_key in _ENV_CACHE:
         return _ENV_CACHE[cache_key]
     tables = module_tables(library)
@@ -160,6 +161,7 @@ def make_design_env(
         is_end_effector=tables.is_end_effector,
         mass=tables.mass,
         num_joints=tables.num_joints,
+        follow=jnp.asarray(library.follow_matrix) if library.has_connector_rules else None,
     )
     task_set = None
     if tasks is not None:
@@ -168,7 +170,13 @@ def make_design_env(
             target_dir=jnp.asarray(tasks.direction, jnp.float32),
             occupancy=jnp.asarray(tasks_occupancy(tasks)),
         )
-    out = make_env(table, make_reach_fn(tables, ik_config), task_set=task_set), tables
+    env = make_env(
+        table,
+        make_reach_fn(tables, ik_config),
+        task_set=task_set,
+        reach_batch_fn=make_reach_batch_fn(tables, ik_config),
+    )
+    out = env, tables
     if tasks is None:
         _ENV_CACHE[cache_key] = out
     return out

@@ -142,7 +142,7 @@ def test_compact_transition_roundtrip(env):
 
 def test_step_batch_equals_vmapped_step(env):
     """The packed reach evaluation of step_batch gives exactly vmap(step)'s results, also when
-    more envs finish than one group holds (E = 10 -> groups of 3)."""
+    more envs finish than one group holds (E = 10 -> groups of 4)."""
     e, _, _, _ = env
     E = 10
     keys = jax.random.split(jax.random.key(1), E)
@@ -159,3 +159,41 @@ def test_step_batch_equals_vmapped_step(env):
         for a, b in zip(jax.tree.leaves(out1), jax.tree.leaves(out2), strict=True):
             np.testing.assert_array_equal(a, b)
         s1, s2 = out1[1], out2[1]
+
+
+def test_batched_reach_equals_vmapped_one_lane_reach(tiny_library):
+    """make_reach_batch_fn (one IK call over all lanes, per-lane keys) answers exactly what
+    vmap(make_reach_fn) answers, lane by lane, on real designs, targets and obstacle grids."""
+    from modarm_jax.assembly import assemble_chain, module_tables
+    from modarm_jax.design_search import random_design
+    from modarm_jax.ik import IKConfig
+    from modarm_jax.kinematics import fk
+    from modarm_jax.reach import make_reach_batch_fn, make_reach_fn
+
+    tables = module_tables(tiny_library)
+    cfg = IKConfig(restarts=2, iterations=12, reseed_every=6)
+    rng = np.random.default_rng(3)
+    K, N = 12, 8
+    mods = np.full((K, N), -1, np.int32)
+    for i in range(K):
+        d = random_design(rng, tiny_library, N)
+        mods[i, : len(d)] = [tiny_library.index(n) for n in d]
+    # half the targets from forward kinematics at random q (reachable), half random
+    chains = jax.vmap(assemble_chain, in_axes=(None, 0))(tables, jnp.asarray(mods))
+    q = rng.uniform(-1.0, 1.0, (K, N)).astype(np.float32)
+    p_fk, R_fk = jax.vmap(fk)(chains, jnp.asarray(q))
+    pos = rng.uniform([-0.3, -0.3, 0.0], [0.3, 0.3, 0.5], (K, 3)).astype(np.float32)
+    dirs = rng.normal(size=(K, 3)).astype(np.float32)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    pos[: K // 2] = np.asarray(p_fk)[: K // 2]
+    dirs[: K // 2] = np.asarray(R_fk)[: K // 2, :, 2]
+    occ = rng.uniform(size=(K, 8, 8, 4)) < 0.02
+    keys = jax.random.split(jax.random.key(7), K)
+    prm = EnvParams(eps_p=0.1, eps_n=0.3)
+    args = (keys, jnp.asarray(mods), jnp.asarray(pos), jnp.asarray(dirs), jnp.asarray(occ))
+    one = jax.vmap(make_reach_fn(tables, cfg), in_axes=(0, 0, 0, 0, 0, None))
+    batched = make_reach_batch_fn(tables, cfg)
+    a = np.asarray(jax.jit(one)(*args, prm))
+    b = np.asarray(jax.jit(batched)(*args, prm))
+    np.testing.assert_array_equal(a, b)
+    assert 0 < a.sum() < K  # the comparison covers both answers
