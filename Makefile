@@ -5,15 +5,17 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-core
 EXTRAS_STAMP := $(VENV)/.installed-bench
 PYTEST_ARGS ?=
+GRID ?= experiments/sweeps/paper.toml
+SWEEP_ARGS ?=
 
-.PHONY: demo test test-all lint format bench install clean
+.PHONY: demo test test-all lint format bench sweep install clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 
 $(STAMP): pyproject.toml constraints.txt | $(PY)
-	$(PY) -m pip install --quiet -c constraints.txt -e ".[test,lint,plot]"
+	$(PY) -m pip install --quiet -c constraints.txt -e ".[test,lint,plot,ray]"
 	touch $@
 
 $(EXTRAS_STAMP): $(STAMP)
@@ -48,6 +50,10 @@ bench: $(EXTRAS_STAMP)
 	$(PY) experiments/bench_ik.py
 	$(PY) experiments/bench_pybullet.py
 	$(PY) experiments/bench_train.py
+
+# hyperparameter sweep: make sweep [GRID=experiments/sweeps/tiny.toml] [SWEEP_ARGS="--backend ray"]
+sweep: $(STAMP)
+	$(VENV)/bin/modarm sweep $(GRID) $(SWEEP_ARGS)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache .mypy_cache
