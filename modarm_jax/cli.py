@@ -11,7 +11,10 @@ from pathlib import Path
 import numpy as np
 
 from modarm_jax.errors import ModarmError
+from modarm_jax.sweep import add_parser as add_sweep_parser
 from modarm_jax.textfmt import format_table
+from modarm_jax.timor_import import add_import_parser
+from modarm_jax.workspace import add_parser as add_evaluate_parser
 
 __all__ = ["main"]
 
@@ -288,8 +291,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="modarm", description="Design modular robot arms with JAX.")
     p.add_argument("--library", help="module library folder (default: the bundled library/)")
     sub = p.add_subparsers(dest="command", required=True)
-    s = sub.add_parser("library", help="list the modules of a library")
+    s = sub.add_parser("library", help="list the modules of a library (or import one)")
     s.set_defaults(func=cmd_library)
+    add_import_parser(s.add_subparsers(dest="library_command"))
     s = sub.add_parser("check", help="evaluate one design on a task file and print a table")
     s.add_argument("design", help='design JSON: {"modules": [names...]}')
     s.add_argument("tasks", help="task JSON (see README)")
@@ -339,6 +343,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-progress", dest="progress", action="store_false",
                    help="no progress bar on stderr")  # fmt: skip
     s.set_defaults(func=cmd_train)
+    add_evaluate_parser(sub)
+    add_sweep_parser(sub)
     return p
 
 
