@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -126,16 +126,6 @@ class _SoAChain(NamedTuple):
 class _Targets(NamedTuple):
     p: tuple  # 3 arrays [B] [m]
     n: tuple  # 3 arrays [B], unit
-
-
-def _pack(tree) -> tuple[jax.Array, Any]:
-    """Stack the equally shaped leaves of a pytree into one array [F, ...]."""
-    leaves, treedef = jax.tree.flatten(tree)
-    return jnp.stack(leaves), treedef
-
-
-def _unpack(packed: jax.Array, treedef) -> Any:
-    return jax.tree.unflatten(treedef, [packed[i] for i in range(packed.shape[0])])
 
 
 def _soa_chain(chain: Chain) -> _SoAChain:
@@ -451,27 +441,10 @@ def solve(
         every = config.reseed_every if config.reseed_every > 0 else config.iterations
         rounds = -(-config.iterations // every)  # iterations rounded up to whole rounds
 
-        # Loop invariants go into the loops packed as a few arrays and are sliced inside the
-        # bodies (where the slices fuse into the kernels): hundreds of separate [B]-shaped
-        # loop operands cost XLA:CPU far more per iteration than the maths at small batches.
-        cp, c_def = _pack(c) if per_target else (c, None)
-        tp, t_def = _pack(t)
-        up = jnp.stack(u0)
-
-        def inv():
-            cc = _unpack(cp, c_def) if per_target else cp
-            return cc, _unpack(tp, t_def)
-
-        def dls(i, q):
-            cc, tt = inv()
-            return dls_step(q, cc, tt, params)
-
         def round_body(rnd, carry):
-            q = jax.lax.fori_loop(0, every, dls, carry[:S])
+            q = jax.lax.fori_loop(0, every, lambda i, q: dls_step(q, c, t, params), carry[:S])
             rnd = rnd + 1
-            cc, tt = inv()
-            uu = tuple(up[k] for k in range(S))
-            return _reseed(q, cc, tt, params, uu, rnd.astype(jnp.float32), rnd == rounds)
+            return _reseed(q, c, t, params, u0, rnd.astype(jnp.float32), rnd == rounds)
 
         zeros = jnp.zeros((R, B), jnp.float32)
         out = jax.lax.fori_loop(0, rounds, round_body, (*q, zeros, zeros, zeros))
