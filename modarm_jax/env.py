@@ -173,12 +173,9 @@ def make_env(
     reach_fn: ReachFn,
     num_slots: int = NUM_SLOTS,
     task_set: TaskSet | None = None,
-    reach_batch_fn: Callable | None = None,
 ) -> Env:
     """Build the environment for a module library `table` and a jittable `reach_fn`. Episodes
-    draw random tasks (EnvParams bounds, p_o), or uniformly from `task_set` when given.
-    reach_batch_fn: optional batched reach_fn (keys [K], modules [K,N], ... -> [K] bool) that
-    step_batch uses instead of vmap(reach_fn); it must agree with reach_fn lane by lane."""
+    draw random tasks (EnvParams bounds, p_o), or uniformly from `task_set` when given."""
     m = table.num_modules
 
     def action_mask(config: jax.Array) -> jax.Array:
@@ -283,7 +280,7 @@ def make_env(
         count = jnp.sum(done_ee)
         pad = (-E) % K
         order = jnp.concatenate([order, jnp.zeros((pad,), order.dtype)])
-        reach_v = reach_batch_fn or jax.vmap(reach_fn, in_axes=(0, 0, 0, 0, 0, None))
+        reach_v = jax.vmap(reach_fn, in_axes=(0, 0, 0, 0, 0, None))
 
         def group(i, reached):
             idx = jax.lax.dynamic_slice(order, (i * K,), (K,))

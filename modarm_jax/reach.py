@@ -22,7 +22,6 @@ __all__ = [
     "DesignScores",
     "reach_designs",
     "make_reach_fn",
-    "make_reach_batch_fn",
     "grid_boxes",
     "design_cost",
 ]
@@ -110,21 +109,3 @@ def make_reach_fn(tables: ModuleTables, config: IKConfig = IKConfig(restarts=4))
         return res.reached[0] & ~inside
 
     return reach_fn
-
-
-def make_reach_batch_fn(tables: ModuleTables, config: IKConfig = IKConfig(restarts=4)):  # noqa: B008
-    """The batched form of `make_reach_fn` for env.make_env(reach_batch_fn=...): keys [K],
-    modules [K,N], target_pos [K,3], target_dir [K,3], occupancy [K,8,8,4], params -> [K] bool.
-    One IK call over all K lanes (batch axis last inside the kernel) instead of vmapping the
-    one-lane solve; lane k gets the same starts as make_reach_fn with keys[k]."""
-
-    def reach_batch_fn(keys, modules, target_pos, target_dir, occupancy, params) -> jax.Array:
-        chains = jax.vmap(assemble_chain, in_axes=(None, 0))(tables, modules)
-        prm = IKParams(eps_p=params.eps_p, eps_n=params.eps_n)
-        res = solve(chains, target_pos, target_dir, keys, Grid(occupancy), config, prm)
-        inside = jax.vmap(lambda p, o: _grid_collides(p[None], jnp.full((1,), 1e-6), Grid(o)))(
-            target_pos, occupancy
-        )
-        return res.reached & ~inside
-
-    return reach_batch_fn
