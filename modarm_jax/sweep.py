@@ -37,6 +37,7 @@ from modarm_jax.reach import make_reach_fn
 from modarm_jax.tasks import Tasks, load_tasks, sample_tasks, tasks_occupancy
 from modarm_jax.textfmt import format_table
 from modarm_jax.train import HParams, TrainConfig, _jitted, greedy_design, make_train_fns
+from modarm_jax.training import _atomic_write, _to_jsonable
 
 __all__ = [
     "SweepError",
@@ -396,18 +397,6 @@ def load_sweep(path: str | Path) -> Sweep:
 
 
 # ------------------------------------------------------------------------ points and groups
-
-
-def _to_jsonable(x: Any) -> Any:
-    if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return {f.name: _to_jsonable(getattr(x, f.name)) for f in dataclasses.fields(x)}
-    if isinstance(x, tuple | list):
-        return [_to_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray | jax.Array):
-        return np.asarray(x).tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    return x
 
 
 def _digest(*parts) -> str:
@@ -824,15 +813,6 @@ def _run_ray(
 
 
 # ------------------------------------------------------------------------------ the driver
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def _machine() -> dict:
