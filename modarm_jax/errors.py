@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
-__all__ = ["ModarmError", "LibraryError", "DesignError", "TaskError"]
+import json
+from pathlib import Path
+from typing import Any
+
+__all__ = ["ModarmError", "LibraryError", "DesignError", "TaskError", "read_json"]
 
 
 class ModarmError(Exception):
@@ -19,3 +23,14 @@ class DesignError(ModarmError):
 
 class TaskError(ModarmError):
     """A task file or task array is malformed (names the field and value)."""
+
+
+def read_json(path: str | Path, error: type[ModarmError], prefix: str = "") -> Any:
+    """Parse a user's JSON file; an unreadable file or broken JSON raises `error` naming it."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except OSError as e:
+        raise error(f"{prefix}{path}: cannot read ({e})") from None
+    except json.JSONDecodeError as e:
+        raise error(f"{prefix}{path}: broken JSON ({e})") from None

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from modarm_jax.errors import DesignError, LibraryError
+from modarm_jax.errors import DesignError, LibraryError, read_json
 
 __all__ = [
     "Connector",
@@ -605,12 +605,7 @@ def load_library(path: str | Path = "library") -> Library:
 def load_design(path: str | Path, library: Library) -> Design:
     """Read a design file {"modules": [names...]} and validate it against the library."""
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except OSError as e:
-        raise DesignError(f"{path}: cannot read ({e})") from None
-    except json.JSONDecodeError as e:
-        raise DesignError(f"{path}: broken JSON ({e})") from None
+    data = read_json(path, DesignError)
     if isinstance(data, list):
         names = data
     elif isinstance(data, dict) and isinstance(data.get("modules"), list):

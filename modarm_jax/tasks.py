@@ -7,7 +7,6 @@ stands at the origin and no obstacle may overlap it.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -16,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from modarm_jax.errors import TaskError
+from modarm_jax.errors import TaskError, read_json
 
 __all__ = [
     "Tasks",
@@ -247,12 +246,7 @@ def make_tasks(
 def load_tasks(path: str | Path) -> Tasks:
     """Read a task file (JSON; format in the README). Errors name the file and field."""
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except OSError as e:
-        raise TaskError(f"{path}: cannot read ({e})") from None
-    except json.JSONDecodeError as e:
-        raise TaskError(f"{path}: broken JSON ({e})") from None
+    data = read_json(path, TaskError)
     try:
         return _tasks_from_json(data)
     except TaskError as e:

@@ -56,7 +56,7 @@ from pathlib import Path
 
 import numpy as np
 
-from modarm_jax.errors import LibraryError
+from modarm_jax.errors import LibraryError, read_json
 from modarm_jax.library import GENDERS, Connector, Library, load_library
 
 __all__ = [
@@ -650,12 +650,7 @@ def _convert(mod: dict, name: str, base_dir: Path, max_joints: int) -> _Plan:
 
 
 def _read_modules(path: Path) -> list[dict]:
-    try:
-        data = json.loads(path.read_text())
-    except OSError as e:
-        raise LibraryError(f"{path}: cannot read ({e})") from None
-    except json.JSONDecodeError as e:
-        raise LibraryError(f"{path}: broken JSON ({e})") from None
+    data = read_json(path, LibraryError)
     mods = data.get("modules") if isinstance(data, dict) else data
     if not isinstance(mods, list) or not all(isinstance(m, dict) for m in mods):
         raise LibraryError(

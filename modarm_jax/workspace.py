@@ -21,7 +21,7 @@ from jax.sharding import PartitionSpec as P
 
 from modarm_jax.chain import Chain, trim_spheres
 from modarm_jax.compiler import compile_chain
-from modarm_jax.errors import ModarmError, TaskError
+from modarm_jax.errors import ModarmError, TaskError, read_json
 from modarm_jax.ik import Boxes, IKConfig, IKParams, IKResult, solve
 from modarm_jax.library import Design, Library
 from modarm_jax.tasks import (
@@ -209,12 +209,7 @@ def load_obstacles(path: str | Path) -> np.ndarray:
     grid [8,8,4], cube centres [K,3], or a dict {"cubes"/"grid"/"boxes"/"edge"} (optionally
     under "obstacles"). Returns boxes [K,2,3] [m]; errors name the file."""
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except OSError as e:
-        raise WorkspaceError(f"obstacles: {path}: cannot read ({e})") from None
-    except json.JSONDecodeError as e:
-        raise WorkspaceError(f"obstacles: {path}: broken JSON ({e})") from None
+    data = read_json(path, WorkspaceError, prefix="obstacles: ")
     if isinstance(data, dict) and "tasks" in data:
         tasks = load_tasks(path)
         scenes = [tasks.boxes(t) for t in range(len(tasks))]
