@@ -60,11 +60,13 @@ def success_float64(chain, q, p, n):
     return float(np.mean(ok & within))
 
 
-def bench_case(name, chain, batch, config, params, repeats, rng):
+def bench_case(name, chain, batch, config, params, repeats, rng, per_lane=False, two_stage=True):
     S = chain.lower.shape[0]
     q_true = rng.uniform(chain.lower, chain.upper, size=(batch, S))
     p, n = numpy_fk(chain, q_true)
     chain_j = jax.tree.map(jnp.asarray, ik._as_f32_chain(chain))
+    if per_lane:  # the same chain copied into every lane (as when each target has its design)
+        chain_j = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch, *x.shape)) + 0, chain_j)
     p_j, n_j = jnp.asarray(p, jnp.float32), jnp.asarray(n, jnp.float32)
     t0 = time.perf_counter()
     r = ik.solve(chain_j, p_j, n_j, jax.random.key(0), config=config, params=params)
@@ -94,7 +96,9 @@ def bench_case(name, chain, batch, config, params, repeats, rng):
         "success_1stage": success_float64(chain, np.asarray(r.q), p, n),
         "reported_reached_1stage": float(np.mean(r.reached)),
     }
-    if batch >= 256:  # two-stage: re-solve the failures with more starts (host-side step)
+    if (
+        two_stage and batch >= 256
+    ):  # two-stage: re-solve the failures with more starts (host-side step)
         ik.solve_two_stage(chain_j, p_j, n_j, jax.random.key(99), config=config, params=params)
         times2 = []
         for i in range(repeats):
@@ -112,17 +116,50 @@ def bench_case(name, chain, batch, config, params, repeats, rng):
     return row
 
 
+def xla_settings_ab(config, params, repeats) -> list[dict]:
+    """The 15-slot chain at batch 4096, shared and copied per lane, in fresh processes with and
+    without modarm_jax's XLA settings (_fastmath.configure_xla), side by side in this run."""
+    import subprocess
+    import sys
+
+    rows = []
+    for per_lane in (False, True):
+        for on in (True, False):
+            env = dict(os.environ)
+            env.pop("MODARM_NO_XLA_FLAGS", None)
+            env["XLA_FLAGS"] = ""  # this process's XLA_FLAGS already hold the settings
+            if not on:
+                env["MODARM_NO_XLA_FLAGS"] = "1"
+            cmd = [sys.executable, __file__, "--ab-case", "per_lane" if per_lane else "shared"]
+            cmd += ["--repeats", str(repeats)]
+            out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True)
+            row = json.loads(out.stdout.strip().splitlines()[-1])
+            row.update(xla_settings=on, per_lane_chain=per_lane)
+            rows.append(row)
+            print(json.dumps({k: v for k, v in row.items() if k != "times_s"}), flush=True)
+    return rows
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="small batches, one repeat")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--reseed-every", type=int, default=None, help="override IKConfig.reseed_every")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "ik_bench.json"))
+    ap.add_argument("--ab-case", choices=["shared", "per_lane"], help=argparse.SUPPRESS)
     args = ap.parse_args()
     config = ik.IKConfig(floor=False)  # synthetic chains have no collision geometry
     if args.reseed_every is not None:
         config = dataclasses.replace(config, reseed_every=args.reseed_every)
     params = ik.IKParams(eps_p=EPS_P, eps_n=EPS_N)
+    if args.ab_case:  # one row of xla_settings_ab, in this (fresh) process
+        row = bench_case(
+            "6dof-padded", reference_6dof(15), 4096, config, params, args.repeats,
+            np.random.default_rng(0), per_lane=args.ab_case == "per_lane", two_stage=False,
+        )  # fmt: skip
+        row["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "")
+        print(json.dumps(row))
+        return
     batches = [1, 256] if args.quick else [1, 256, 4096, 16384]
     repeats = 1 if args.quick else args.repeats
     chains = [
@@ -137,6 +174,7 @@ def main():
             row = bench_case(name, chain, b, config, params, repeats, rng)
             rows.append(row)
             print(json.dumps({k: v for k, v in row.items() if k != "times_s"}), flush=True)
+    ab = [] if args.quick else xla_settings_ab(config, params, repeats)
     result = {
         "jax_version": jax.__version__,
         "cpu_model": cpu_model(),
@@ -146,6 +184,7 @@ def main():
         "params": {k: float(v) for k, v in params.__dict__.items()},
         "note": "median over repeats; machine shared with other jobs, expect 15-30% noise",
         "results": rows,
+        "xla_settings_ab": ab,
         "pybullet": None,  # filled in by the pybullet comparison script
     }
     out = Path(args.out)
@@ -164,6 +203,17 @@ def main():
             f"{r.get('two_stage_targets_per_s', float('nan')):,.0f} | "
             f"{r.get('success_2stage', float('nan')):.4f} | {r['compile_plus_first_call_s']:.1f} |"
         )
+
+    if ab:
+        print()
+        print("| 15 slots, batch 4096 | XLA settings | M DLS iter/s | targets/s |")
+        print("|---|---|---|---|")
+        for r in ab:
+            kind = "chain per lane" if r["per_lane_chain"] else "shared chain"
+            print(
+                f"| {kind} | {'on' if r['xla_settings'] else 'off'} | "
+                f"{r['dls_iterations_per_s'] / 1e6:.1f} | {r['targets_per_s']:,.0f} |"
+            )
 
 
 if __name__ == "__main__":

@@ -43,7 +43,7 @@ from modarm_jax.tasks import (  # noqa: E402
     TASK_SPACE_LO,
     make_tasks,
 )
-from modarm_jax.training import load_checkpoint, preset, train_design  # noqa: E402
+from modarm_jax.training import PRESETS, load_checkpoint, preset, train_design  # noqa: E402
 
 PAPER = {  # paper Table 5 (success share, mass [kg], modules, time per group [s])
     "DQN (paper)": {"success": 0.24, "mass": 7.23, "modules": 7.5, "time": 7.807},
@@ -95,6 +95,8 @@ def _summary(rows: list[dict]) -> dict:
         "modules": float(np.mean([r["modules"] for r in ok])) if ok else None,
         "time": float(np.mean([r["time"] for r in rows])) if rows else None,
         "time_median": float(np.median([r["time"] for r in rows])) if rows else None,
+        # steady state: without the first group, which pays the JAX compilation
+        "time_after_first": float(np.mean([r["time"] for r in rows[1:]])) if len(rows) > 1 else None,
         "evaluated": float(np.mean([r["evaluated"] for r in rows])) if rows else None,
     }
 
@@ -113,29 +115,31 @@ def to_markdown(out: dict) -> str:
         f"{cfg['eps_p']} m, eps_n {cfg['eps_n']}; budget {cfg['budget']} designs (ga, random); "
         f"device: {cfg['device']}.",
         "",
-        "| method | success | mass [kg] | modules | time / group [s] | designs evaluated | "
-        "median time [s] |",
-        "|---|---|---|---|---|---|---|",
+        "| method | success | mass [kg] | modules | time / group [s] | after the first [s] | "
+        "median time [s] | designs evaluated |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, s in out["methods"].items():
         lines.append(
             f"| {name} | {s['success']:.0%} | {_fmt(s['mass'], '.2f')} | "
             f"{_fmt(s['modules'], '.2f')} | {_fmt(s['time'], '.3f')} | "
-            f"{_fmt(s['evaluated'], '.0f')} | {_fmt(s.get('time_median'), '.3f')} |"
+            f"{_fmt(s.get('time_after_first'), '.3f')} | {_fmt(s.get('time_median'), '.3f')} | "
+            f"{_fmt(s['evaluated'], '.0f')} |"
         )
     for name, s in out["ours_rl"].items():
         if s is None:
-            lines.append(f"| {name} | (not run) | | | | | |")
+            lines.append(f"| {name} | (not run) | | | | | | |")
         else:
             lines.append(
                 f"| {name} | {s['success']:.0%} | {_fmt(s['mass'], '.2f')} | "
                 f"{_fmt(s['modules'], '.2f')} | {_fmt(s['time'], '.3f')} | "
-                f"{_fmt(s['evaluated'], '.0f')} | {_fmt(s.get('time_median'), '.3f')} |"
+                f"{_fmt(s.get('time_after_first'), '.3f')} | {_fmt(s.get('time_median'), '.3f')} | "
+                f"{_fmt(s['evaluated'], '.0f')} |"
             )
     for name, s in PAPER.items():
         lines.append(
             f"| {name} | {s['success']:.0%} | {s['mass']:.2f} | {s['modules']:.2f} | "
-            f"{s['time']:.3f} | | |"
+            f"{s['time']:.3f} | | | |"
         )
     lines += ["", *[f"- {n}" for n in out["notes"]], ""]
     return "\n".join(lines)
@@ -154,10 +158,12 @@ def main(argv=None) -> int:
     ap.add_argument("--eps-p", type=float, default=0.1)
     ap.add_argument("--eps-n", type=float, default=0.1)
     ap.add_argument("--library", default=None)
-    ap.add_argument("--rl-preset", default="paper16", choices=["paper", "paper16", "tiny"],
+    ap.add_argument("--rl-preset", default="paper16", choices=sorted(PRESETS),
                     help="training preset of the dqn / ddqn_per rows")  # fmt: skip
     ap.add_argument("--rl-budget", type=int, default=32, help="designs per group (dqn, ddqn_per)")
     ap.add_argument("--beam-width", type=int, default=8)
+    ap.add_argument("--refine", type=float, default=0.5,
+                    help="share of the RL budget for the GA seeded with the beam's designs")  # fmt: skip
     ap.add_argument("--checkpoints", default=str(ROOT / "out" / "table5_runs"),
                     help="run folders <DIR>/<algo> (trained when missing)")  # fmt: skip
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results" / "paper_table5"))
@@ -220,6 +226,7 @@ def main(argv=None) -> int:
                     "checkpoint": str(Path(args.checkpoints) / m),
                     "budget": args.rl_budget,
                     "beam_width": args.beam_width,
+                    "refine": args.refine,
                 }
             else:
                 kw = {"method": m, "budget": args.budget}
@@ -262,6 +269,7 @@ def main(argv=None) -> int:
             + " ".join(sys.argv[1:] if argv is None else argv),
             "rl_budget": args.rl_budget,
             "beam_width": args.beam_width,
+            "refine": args.refine,
         },
         "methods": {k: _summary(v) for k, v in rows.items() if k not in RL.values()},
         "ours_rl": {n: (_summary(rows[n]) if n in rows else None) for n in RL.values()},
@@ -275,7 +283,8 @@ def main(argv=None) -> int:
             f"{n}: trained once ({t['preset']} preset, {t['env_steps']} environment steps, "
             f"{t['wall_time']:.1f} s wall incl. compilation, this machine) on random tasks of the "
             f"environment's distribution, not on these groups; per group: greedy + beam (width "
-            f"{args.beam_width}), <= {args.rl_budget} designs scored, run {t['run']}"
+            f"{args.beam_width}) for {1 - args.refine:.0%} of <= {args.rl_budget} designs, then a "
+            f"GA seeded with the beam's best designs for the rest; run {t['run']}"
         )
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)

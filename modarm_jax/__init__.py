@@ -1,5 +1,10 @@
 """modarm_jax: JAX-accelerated batched search engine for designing modular robot arms."""
 
+from modarm_jax._fastmath import configure_xla as _configure_xla
+
+_configure_xla()  # before any JAX backend exists: LLVM options for the IK kernel (_fastmath.py)
+
+
 from modarm_jax.api import (
     default_library_path,
     design_chain,

@@ -14,6 +14,7 @@ from modarm_jax.errors import ModarmError
 from modarm_jax.sweep import add_parser as add_sweep_parser
 from modarm_jax.textfmt import format_table
 from modarm_jax.timor_import import add_import_parser
+from modarm_jax.training import PRESETS
 from modarm_jax.workspace import add_parser as add_evaluate_parser
 
 __all__ = ["main"]
@@ -187,7 +188,7 @@ def cmd_search(args) -> int:
         progress=None if args.progress else False,
         **(
             {"checkpoint": args.checkpoint, "train_preset": args.train_preset,
-             "beam_width": args.beam_width}
+             "beam_width": args.beam_width, "refine": args.refine}
             if args.method == "ddqn"
             else {}
         ),
@@ -318,14 +319,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-render", action="store_true", help="skip the target_<i>.png pictures")
     s.add_argument("--no-progress", dest="progress", action="store_false",
                    help="no progress bar on stderr")  # fmt: skip
-    s.add_argument("--checkpoint", help="ddqn: a run folder of `modarm train` (default: train "
-                   "on the tasks first with --train-preset)")  # fmt: skip
-    s.add_argument("--train-preset", default="paper16", choices=["paper", "paper16", "tiny"],
-                   help="ddqn without --checkpoint: training preset (default paper16)")  # fmt: skip
+    s.add_argument("--checkpoint", help="ddqn: a run folder of `modarm train` (default: the "
+                   "library's networks/ddqn_per, see --train-preset)")  # fmt: skip
+    s.add_argument("--train-preset", default="bundled", choices=["bundled", *sorted(PRESETS)],
+                   help="ddqn without --checkpoint: 'bundled' (default) uses the library's "
+                        "networks/ddqn_per; a preset trains a network on the tasks first")  # fmt: skip
     s.add_argument("--beam-width", type=int, default=16, help="ddqn: beam width (default 16)")
+    s.add_argument("--refine", type=float, default=0.5,
+                   help="ddqn: share of the budget for a GA seeded with the beam's best designs "
+                        "(default 0.5; 0: beam only)")  # fmt: skip
     s.set_defaults(func=cmd_search)
     s = sub.add_parser("train", help="train the DQN / DDQN / DDQN+PER design policy")
-    s.add_argument("--preset", choices=["paper", "paper16", "tiny"], default="paper",
+    s.add_argument("--preset", choices=sorted(PRESETS), default="paper",
                    help="paper: 1 env, Table 3; paper16: 16 envs, same 15k env steps; tiny: "
                    "a smoke test")  # fmt: skip
     s.add_argument("--algo", choices=[*ALGOS, "all"], default="ddqn_per",

@@ -560,10 +560,12 @@ def _crossover(
     return (a[0], *mids, b[-1])
 
 
-def _run_ga(sc: _Scorer, library: Library, max_modules: int, rng, cfg: GAConfig) -> None:
+def _run_ga(sc: _Scorer, library: Library, max_modules: int, rng, cfg: GAConfig, seeds=()) -> None:
+    """The GA; `seeds` (already scored designs, best first) fill up to half of the first
+    population, random designs the rest (keeps it diverse)."""
     s = _sets(library)
     P = max(2, cfg.population)
-    pop: list = []
+    pop: list = [d for d in seeds if d in sc.cache][: P // 2]
     tries = 0
     while len(pop) < min(P, sc.remaining) and tries < 100 * P:
         tries += 1
@@ -715,18 +717,30 @@ def network_q_fn(params, network=None) -> QFn:
 
 
 def _run_ddqn(
-    sc: _Scorer, library: Library, max_modules: int, feats, q_fn, beam_width: int
+    sc: _Scorer,
+    library: Library,
+    max_modules: int,
+    feats,
+    q_fn,
+    beam_width: int,
+    refine: float = 0.0,
+    rng=None,
+    ga: GAConfig | None = None,
 ) -> None:
-    """Score the greedy design (beam width 1) first, then the beam's designs in Q order, up to
-    the budget."""
+    """Score the greedy design (beam width 1) first, then the beam's designs in Q order; with
+    refine > 0 the beam gets (1 - refine) of the budget and a GA started from its best designs
+    (local search: crossover, insert / delete / replace a module) spends the rest."""
     fol = library.follow_matrix if library.has_connector_rules else None
+    beam_budget = max(1, int(round(sc.budget * (1.0 - refine))))
     greedy = beam_search(q_fn, sc.tables, feats, 1, max_modules, max_candidates=1, follow=fol)
     res = beam_search(
-        q_fn, sc.tables, feats, beam_width, max_modules, max_candidates=sc.budget, follow=fol
+        q_fn, sc.tables, feats, beam_width, max_modules, max_candidates=beam_budget, follow=fol
     )
     rows = [*greedy.modules, *res.modules]
     names = [tuple(library.names[i] for i in row if i >= 0) for row in rows]
-    _score(sc, names)
+    _score(sc, names[:beam_budget])
+    if refine > 0 and sc.remaining > 0:
+        _run_ga(sc, library, max_modules, rng, ga or GAConfig(), seeds=[d for d, _ in _ranked(sc)])
 
 
 _Q_FNS: dict = {}  # (run folder, params mtime) -> q_fn, so repeated searches reuse the compile
@@ -871,9 +885,10 @@ def search(
     ga: GAConfig = GAConfig(),  # noqa: B008 (frozen)
     q_fn: QFn | None = None,
     beam_width: int = 16,
+    refine: float = 0.5,
     progress: bool | None = None,
     checkpoint: str | Path | None = None,
-    train_preset: str = "paper16",
+    train_preset: str = "bundled",
 ) -> SearchResult:
     """Search the design that maximises sum_i F(C, T_i) over the tasks.
 
@@ -881,11 +896,14 @@ def search(
     method: "exhaustive" (every valid design up to max_modules, refused with a ModarmError when
     that is more than the budget; max_modules None: the longest bound that fits), "random",
     "ga" (genetic algorithm, see GAConfig) or "ddqn" (Q-guided beam search, see beam_search:
-    the greedy design, then the beam's designs in Q order, up to the budget; the Q-network is
-    q_fn, or the one of `checkpoint` (a `modarm train` run folder, trained on the same module
-    names), or else one trained first on these tasks with the `train_preset` preset, whose time
-    is reported as train_time, apart from wall_time). budget: number of distinct designs the device scorer may evaluate (None: the
-    method's DEFAULT_BUDGET). key: PRNG key or int seed. top_k: runners-up re-checked and
+    the greedy design, then the beam's designs in Q order, up to (1 - refine) of the budget, then
+    a GA seeded with the best of them for the rest; the Q-network is q_fn, or the one of
+    `checkpoint` (a `modarm train` run folder, trained on the same module names), or with
+    train_preset "bundled" (default) the library's own networks/ddqn_per (the bundled library
+    ships one trained on random tasks), or else one trained first on these tasks with the
+    `train_preset` preset, whose time is reported as train_time, apart from wall_time). budget: number of distinct designs the device scorer may
+    evaluate (None: the method's DEFAULT_BUDGET). refine: share of a ddqn budget for the seeded
+    GA (0: beam only). key: PRNG key or int seed. top_k: runners-up re-checked and
     reported. max_modules: longest design (2..15; None: 15). w_j [1/joint], w_m [1/kg]: cost
     weights. ik_config: the search-time IK; final_config: the two-stage IK of the final check.
     batch_sizes: design batch buckets of the scorer (each compiles once). progress: a tqdm bar
@@ -930,13 +948,15 @@ def search(
         if q_fn is not None and checkpoint is not None:
             raise ModarmError("search: give q_fn or checkpoint, not both")
         beam_width = _check_int("beam_width", beam_width, 1)
+        if not (isinstance(refine, int | float) and 0.0 <= float(refine) < 1.0):
+            raise ModarmError(f"search: refine must be a number in [0, 1), got {refine!r}")
         if q_fn is None and checkpoint is None:
             from modarm_jax.training import PRESETS
 
-            if train_preset not in PRESETS:
+            if train_preset not in PRESETS and train_preset != "bundled":
                 raise ModarmError(
-                    f"search: train_preset must be one of {', '.join(PRESETS)}, got "
-                    f"{train_preset!r}"
+                    f"search: train_preset must be 'bundled' or one of {', '.join(PRESETS)}, "
+                    f"got {train_preset!r}"
                 )
     if isinstance(key, int | np.integer):
         seed: int | None = int(key)
@@ -948,6 +968,14 @@ def search(
     k_search, k_final, k_diag, k_rng = jax.random.split(key, 4)
     rng = np.random.default_rng(np.asarray(jax.random.randint(k_rng, (2,), 0, 2**31 - 1)))
     train_time = 0.0
+    bundled = Path(library.path) / "networks" / "ddqn_per"
+    if method == "ddqn" and q_fn is None and checkpoint is None and train_preset == "bundled":
+        if not (bundled / "config.json").exists():
+            raise ModarmError(
+                f"search: the library {library.path} has no networks/ddqn_per; give a "
+                "checkpoint, or a train_preset to train one on these tasks"
+            )
+        checkpoint = bundled
     if method == "ddqn" and q_fn is None:
         if checkpoint is not None:
             q_fn = _checkpoint_q_fn(checkpoint, library)
@@ -997,7 +1025,9 @@ def search(
         elif method == "ga":
             _run_ga(sc, library, max_modules, rng, ga)
         else:
-            _run_ddqn(sc, library, max_modules, task_features(tasks), q_fn, beam_width)
+            _run_ddqn(
+                sc, library, max_modules, task_features(tasks), q_fn, beam_width, refine, rng, ga
+            )
     except KeyboardInterrupt:
         interrupted = True
         if not sc.cache:

@@ -78,6 +78,22 @@ PRESETS: dict[str, tuple[TrainConfig, HParams]] = {
         ),
         HParams(eps_decay=1.6e-3),
     ),
+    # Not the paper's: a larger budget for a network meant to generalise over random tasks
+    # (1.02 M env steps: 256 envs x 4,000 iterations, 2 updates of 256 transitions each).
+    "scaled": (
+        TrainConfig(
+            num_envs=256,
+            num_rounds=40,
+            actions_per_round=100,
+            batch_size=256,
+            updates_per_iteration=2,
+            learning_starts=20,
+            target_sync_period=50,
+            hidden=256,
+            chunk_size=200,
+        ),
+        HParams(eps_decay=3.75e-4, learning_rate=5e-4),
+    ),
     "tiny": (
         TrainConfig(
             num_envs=8,

@@ -113,6 +113,54 @@ def test_one_iteration_is_one_fusion(slots):
         assert op not in hlo, f"slow op {op!r} in the compiled iteration"
 
 
+def test_xla_flags_merged_and_user_flags_win():
+    opt = _fastmath.XLA_LLVM_OPTIONS[0]
+    assert _fastmath.merged_xla_flags("", False) == f"--xla_backend_extra_options={opt}"
+    got = _fastmath.merged_xla_flags("--xla_backend_extra_options=-foo=1 --bar", True).split()
+    assert got == [
+        f"--xla_backend_extra_options=-foo=1,{opt}",
+        "--bar",
+        "--xla_cpu_prefer_vector_width=512",
+    ]
+    user = f"--xla_backend_extra_options={opt.split('=')[0]}=7 --xla_cpu_prefer_vector_width=256"
+    assert _fastmath.merged_xla_flags(user, True) == user
+    import os
+
+    if os.environ.get("MODARM_NO_XLA_FLAGS", "") in ("", "0"):  # set on import of modarm_jax
+        assert opt in os.environ.get("XLA_FLAGS", "")
+
+
+_VECTORIZED_SCRIPT = """
+import jax, jax.numpy as jnp, numpy as np
+import modarm_jax
+from modarm_jax import ik
+from modarm_jax.chain import reference_6dof
+B = 1024  # big enough for the vectorizer to find the loop worth its alias checks
+ch = ik._as_f32_chain(reference_6dof(15))
+chb = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (B,) + np.shape(x)) + 0, ch)
+cfg = ik.IKConfig(iterations=6, restarts=1, floor=False)
+ik.solve(chb, jnp.ones((B, 3)) * 0.3, jnp.ones((B, 3)), jax.random.key(0), config=cfg).q.block_until_ready()
+"""
+
+
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="XLA:CPU code generation")
+def test_per_lane_chain_iteration_is_vectorized(tmp_path):
+    """With a chain per lane the fused DLS loop reads ~260 arrays; without the LLVM option in
+    _fastmath.XLA_LLVM_OPTIONS the vectorizer gave up on it (0 vector ops, 4x slower)."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ)
+    env.pop("MODARM_NO_XLA_FLAGS", None)
+    env["XLA_FLAGS"] = f"--xla_dump_to={tmp_path}"
+    subprocess.run([sys.executable, "-c", _VECTORIZED_SCRIPT], env=env, check=True, timeout=300)
+    irs = [p for p in tmp_path.glob("*jit_solve*fusion*ir-with-opt.ll")]
+    assert irs, "no LLVM IR dumped"
+    biggest = max(irs, key=lambda p: p.stat().st_size).read_text()
+    assert len(re.findall(r"<\d+ x float>", biggest)) > 100, "the DLS loop was not vectorized"
+
+
 # ---------------------------------------------------------------------------------------------
 # solver behaviour
 

@@ -193,6 +193,17 @@ def test_beam_search_follows_the_q_function(tiny_library, tasks, exhaustive):
     r = search(tasks, tiny_library, "ddqn", q_fn=q_fn, beam_width=4, budget=16,
                max_modules=MAXM, batch_sizes=BATCH)  # fmt: skip
     assert r.design == KNOWN and r.feasible and r.num_evaluated <= 16
+    # beam only: at most the beam's complete designs; refine: a seeded GA spends the rest
+    r0 = search(tasks, tiny_library, "ddqn", q_fn=q_fn, beam_width=4, budget=150, refine=0.0,
+                max_modules=MAXM, batch_sizes=BATCH)  # fmt: skip
+    r1 = search(tasks, tiny_library, "ddqn", q_fn=q_fn, beam_width=4, budget=150, refine=0.5,
+                max_modules=MAXM, batch_sizes=BATCH)  # fmt: skip
+    assert r0.num_evaluated <= len(res.modules) + 1 < 150
+    assert r1.num_evaluated > 75 and r1.design == KNOWN
+    with pytest.raises(ModarmError, match="refine"):
+        search(tasks, tiny_library, "ddqn", q_fn=q_fn, refine=1.0)
+    with pytest.raises(ModarmError, match="networks/ddqn_per"):
+        search(tasks, tiny_library, "ddqn")  # no bundled network in the test library
     with pytest.raises(ModarmError, match="q_fn or checkpoint"):
         search(tasks, tiny_library, "ddqn", q_fn=q_fn, checkpoint="somewhere")
     with pytest.raises(ModarmError, match="only for method 'ddqn'"):
