@@ -96,7 +96,9 @@ def _summary(rows: list[dict]) -> dict:
         "time": float(np.mean([r["time"] for r in rows])) if rows else None,
         "time_median": float(np.median([r["time"] for r in rows])) if rows else None,
         # steady state: without the first group, which pays the JAX compilation
-        "time_after_first": float(np.mean([r["time"] for r in rows[1:]])) if len(rows) > 1 else None,
+        "time_after_first": float(np.mean([r["time"] for r in rows[1:]]))
+        if len(rows) > 1
+        else None,
         "evaluated": float(np.mean([r["evaluated"] for r in rows])) if rows else None,
     }
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -353,9 +354,37 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def compilation_cache_dir() -> Path | None:
+    """Where the CLI keeps JAX's persistent compilation cache: $MODARM_CACHE_DIR, else
+    $XDG_CACHE_HOME/modarm_jax/xla or ~/.cache/modarm_jax/xla; None when MODARM_CACHE_DIR is
+    set to the empty string (no cache)."""
+    env = os.environ.get("MODARM_CACHE_DIR")
+    if env is not None:
+        return Path(env) if env else None
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "modarm_jax" / "xla"
+
+
+def _enable_compilation_cache() -> None:
+    """Reuse XLA compilations across CLI runs (a second `modarm search` on the same shapes skips
+    most of its compile time). Silently off when the folder cannot be created."""
+    path = compilation_cache_dir()
+    if path is None:
+        return
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    _enable_compilation_cache()
     try:
         return int(args.func(args) or 0)
     except ModarmError as e:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+
 from modarm_jax.assembly import module_tables
 from modarm_jax.design_search import beam_search, network_q_fn
 from modarm_jax.evaluation import evaluate
