@@ -286,7 +286,8 @@ def main(argv=None) -> int:
             f"{t['wall_time']:.1f} s wall incl. compilation, this machine) on random tasks of the "
             f"environment's distribution, not on these groups; per group: greedy + beam (width "
             f"{args.beam_width}) for {1 - args.refine:.0%} of <= {args.rl_budget} designs, then a "
-            f"GA seeded with the beam's best designs for the rest; run {t['run']}"
+            f"local search toward lighter designs and a GA seeded with the best designs for the "
+            f"rest; run {t['run']}"
         )
     path = Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -327,7 +327,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "networks/ddqn_per; a preset trains a network on the tasks first")  # fmt: skip
     s.add_argument("--beam-width", type=int, default=16, help="ddqn: beam width (default 16)")
     s.add_argument("--refine", type=float, default=0.5,
-                   help="ddqn: share of the budget for a GA seeded with the beam's best designs "
+                   help="ddqn: share of the budget for a local search toward lighter designs and a "
+                        "GA seeded with the beam's best designs "
                         "(default 0.5; 0: beam only)")  # fmt: skip
     s.set_defaults(func=cmd_search)
     s = sub.add_parser("train", help="train the DQN / DDQN / DDQN+PER design policy")

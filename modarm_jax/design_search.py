@@ -54,7 +54,7 @@ __all__ = [
 ]
 
 METHODS = ("ga", "exhaustive", "random", "ddqn")
-DEFAULT_BUDGET = {"ga": 2000, "random": 2000, "exhaustive": 100_000, "ddqn": 256}
+DEFAULT_BUDGET = {"ga": 2000, "random": 2000, "exhaustive": 100_000, "ddqn": 500}
 # Search-time scorer (single stage) and the final exact check (stage 2 equal to stage 1, so the
 # two stages share one compilation).
 SEARCH_IK = IKConfig(iterations=64, restarts=8, reseed_every=6)
@@ -621,6 +621,35 @@ def _run_ga(sc: _Scorer, library: Library, max_modules: int, rng, cfg: GAConfig,
             pop += extra
 
 
+def _lighter_neighbours(d: tuple[str, ...], s: _Sets, mass: dict) -> list[tuple[str, ...]]:
+    """Designs one step lighter than d: one middle module deleted, or one module replaced by a
+    lighter one of the same place (base, middle, end-effector), fitting the connector rules."""
+    out = [(*d[:p], *d[p + 1 :]) for p in range(1, len(d) - 1)]
+    for p in range(len(d)):
+        pool = s.bases if p == 0 else s.ends if p == len(d) - 1 else s.middles
+        out += [(*d[:p], x, *d[p + 1 :]) for x in pool if mass[x] < mass[d[p]]]
+    return [c for c in dict.fromkeys(out) if _fits(s, c)]
+
+
+def _run_lighten(sc: _Scorer, library: Library, starts: int = 3) -> None:
+    """Local search from each of the `starts` best designs so far: score the lighter neighbours
+    of the current design and move to the best of them while it beats the current one (a
+    lighter design reaching as many tasks scores higher), until none does or the budget ends."""
+    s = _sets(library)
+    mass = {m.name: m.mass for m in library.modules}
+    for cur, _ in _ranked(sc)[:starts]:
+        while sc.remaining > 0:
+            nb = [c for c in _lighter_neighbours(cur, s, mass)]
+            _score(sc, nb)
+            scored = [c for c in nb if c in sc.cache]
+            if not scored:
+                break
+            best = max(scored, key=lambda c: (sc.cache[c].total, -len(c)))
+            if sc.cache[best].total <= sc.cache[cur].total:
+                break
+            cur = best
+
+
 # ------------------------------------------------------------------------------ Q-guided beam
 
 
@@ -728,8 +757,9 @@ def _run_ddqn(
     ga: GAConfig | None = None,
 ) -> None:
     """Score the greedy design (beam width 1) first, then the beam's designs in Q order; with
-    refine > 0 the beam gets (1 - refine) of the budget and a GA started from its best designs
-    (local search: crossover, insert / delete / replace a module) spends the rest."""
+    refine > 0 the beam gets (1 - refine) of the budget, then a local search toward lighter
+    designs from the best one (_run_lighten) and a GA started from the best designs
+    (crossover, insert / delete / replace a module) spend the rest."""
     fol = library.follow_matrix if library.has_connector_rules else None
     beam_budget = max(1, int(round(sc.budget * (1.0 - refine))))
     greedy = beam_search(q_fn, sc.tables, feats, 1, max_modules, max_candidates=1, follow=fol)
@@ -739,6 +769,8 @@ def _run_ddqn(
     rows = [*greedy.modules, *res.modules]
     names = [tuple(library.names[i] for i in row if i >= 0) for row in rows]
     _score(sc, names[:beam_budget])
+    if refine > 0 and sc.remaining > 0:
+        _run_lighten(sc, library)
     if refine > 0 and sc.remaining > 0:
         _run_ga(sc, library, max_modules, rng, ga or GAConfig(), seeds=[d for d, _ in _ranked(sc)])
 
@@ -897,13 +929,14 @@ def search(
     that is more than the budget; max_modules None: the longest bound that fits), "random",
     "ga" (genetic algorithm, see GAConfig) or "ddqn" (Q-guided beam search, see beam_search:
     the greedy design, then the beam's designs in Q order, up to (1 - refine) of the budget, then
-    a GA seeded with the best of them for the rest; the Q-network is q_fn, or the one of
+    a local search toward lighter designs from the best three and a GA seeded with the best
+    designs for the rest; the Q-network is q_fn, or the one of
     `checkpoint` (a `modarm train` run folder, trained on the same module names), or with
     train_preset "bundled" (default) the library's own networks/ddqn_per (the bundled library
     ships one trained on random tasks), or else one trained first on these tasks with the
     `train_preset` preset, whose time is reported as train_time, apart from wall_time). budget: number of distinct designs the device scorer may
-    evaluate (None: the method's DEFAULT_BUDGET). refine: share of a ddqn budget for the seeded
-    GA (0: beam only). key: PRNG key or int seed. top_k: runners-up re-checked and
+    evaluate (None: the method's DEFAULT_BUDGET). refine: share of a ddqn budget for the local
+    search and the seeded GA (0: beam only). key: PRNG key or int seed. top_k: runners-up re-checked and
     reported. max_modules: longest design (2..15; None: 15). w_j [1/joint], w_m [1/kg]: cost
     weights. ik_config: the search-time IK; final_config: the two-stage IK of the final check.
     batch_sizes: design batch buckets of the scorer (each compiles once). progress: a tqdm bar
