@@ -639,7 +639,7 @@ def _run_lighten(sc: _Scorer, library: Library, starts: int = 3) -> None:
     mass = {m.name: m.mass for m in library.modules}
     for cur, _ in _ranked(sc)[:starts]:
         while sc.remaining > 0:
-            nb = [c for c in _lighter_neighbours(cur, s, mass)]
+            nb = _lighter_neighbours(cur, s, mass)
             _score(sc, nb)
             scored = [c for c in nb if c in sc.cache]
             if not scored:
