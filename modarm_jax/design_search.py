@@ -752,9 +752,9 @@ def _run_ddqn(
     feats,
     q_fn,
     beam_width: int,
-    refine: float = 0.0,
-    rng=None,
-    ga: GAConfig | None = None,
+    refine: float,
+    rng: np.random.Generator,
+    ga: GAConfig,
 ) -> None:
     """Score the greedy design (beam width 1) first, then the beam's designs in Q order; with
     refine > 0 the beam gets (1 - refine) of the budget, then a local search toward lighter
@@ -772,7 +772,7 @@ def _run_ddqn(
     if refine > 0 and sc.remaining > 0:
         _run_lighten(sc, library)
     if refine > 0 and sc.remaining > 0:
-        _run_ga(sc, library, max_modules, rng, ga or GAConfig(), seeds=[d for d, _ in _ranked(sc)])
+        _run_ga(sc, library, max_modules, rng, ga, seeds=[d for d, _ in _ranked(sc)])
 
 
 _Q_FNS: dict = {}  # (run folder, params mtime) -> q_fn, so repeated searches reuse the compile
