@@ -11,7 +11,9 @@ is its terminal reward). `step` resets automatically when an episode ends. Vmap 
 `step` over environments (and `EnvParams` over hyperparameters) at the call site.
 
 The reach test is pluggable: reach_fn(key, config [Nmax] int32, target_pos [3], target_dir [3],
-occupancy [8, 8, 4] bool, params) -> bool (jittable). `make_toy_reach_fn` is a test stand-in.
+occupancy [8, 8, 4] bool, params) -> bool (jittable), optionally with its batched form
+reach_batch_fn (the same arguments with a leading axis K, -> [K] bool; must equal vmapping
+reach_fn) for `step_batch`. `make_toy_reach_fn` is a test stand-in.
 """
 
 from __future__ import annotations
@@ -173,10 +175,14 @@ def make_env(
     reach_fn: ReachFn,
     num_slots: int = NUM_SLOTS,
     task_set: TaskSet | None = None,
+    reach_batch_fn: Callable | None = None,
 ) -> Env:
     """Build the environment for a module library `table` and a jittable `reach_fn`. Episodes
-    draw random tasks (EnvParams bounds, p_o), or uniformly from `task_set` when given."""
+    draw random tasks (EnvParams bounds, p_o), or uniformly from `task_set` when given.
+    `reach_batch_fn`: reach_fn's batched form for step_batch (default: vmap of reach_fn)."""
     m = table.num_modules
+    if reach_batch_fn is None:
+        reach_batch_fn = jax.vmap(reach_fn, in_axes=(0, 0, 0, 0, 0, None))
 
     def action_mask(config: jax.Array) -> jax.Array:
         n = jnp.sum(config >= 0)
@@ -236,8 +242,9 @@ def make_env(
         done_fail = ~valid | (~is_ee & (n + 1 >= num_slots))
         return config, valid, done_ee, done_fail
 
-    def _finish(key, state, config, valid, done_ee, done_fail, reached, params):
-        """Reward, automatic reset and info for one env, given the reach flag."""
+    def _finish(state, config, valid, done_ee, done_fail, reached, reset_state, params):
+        """Reward, automatic reset (to `reset_state`) and info for one env, given the reach
+        flag."""
         nj, mass = design_stats(table, config)
         design_reward = params.reach_reward * reached - params.w_j * nj - params.w_m * mass
         done = done_ee | done_fail
@@ -245,7 +252,6 @@ def make_env(
         fail = params.fail_reward - params.fail_cost * cost
         reward = jnp.where(done_ee, design_reward, jnp.where(done_fail, fail, 0.0))
         next_state = state.replace(config=config, num_modules=state.num_modules + 1)
-        _, reset_state = reset(key, params)
         new_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, next_state)
         info = {
             "success": done_ee & reached,
@@ -263,38 +269,51 @@ def make_env(
             reach_fn(k_reach, config, state.target_pos, state.target_dir, state.occupancy, params),
             jnp.bool_,
         )
-        return _finish(k_reset, state, config, valid, done_ee, done_fail, reached, params)
+        _, reset_state = reset(k_reset, params)
+        return _finish(state, config, valid, done_ee, done_fail, reached, reset_state, params)
 
     def step_batch(keys: jax.Array, states: EnvState, actions: jax.Array, params: EnvParams):
         """`step` over a batch [E] of envs (same results as vmap(step)), but the reach test runs
-        only for the envs that just added an end-effector: they are packed into groups of
-        K = min(E, max(4, ceil(E/8))) lanes and solved group by group (a loop whose trip count
-        is the number of groups needed), instead of solving all E every step. (About 1 in 9
-        steps ends an episode under a random policy, so one group is usually enough.)"""
+        only for the envs that just added an end-effector, and the reset only for the envs
+        whose episode ended: they are packed into groups of K = min(E, max(4, ceil(E/8)))
+        lanes and processed group by group (a loop whose trip count is the number of groups
+        needed), instead of all E every step. (About 1 in 9 steps ends an episode under a
+        random policy, so one group is usually enough.)"""
         E = actions.shape[0]
         K = min(E, max(4, -(-E // 8)))
         kr = jax.vmap(jax.random.split)(keys)
         k_reach, k_reset = kr[:, 0], kr[:, 1]
         config, valid, done_ee, done_fail = jax.vmap(_advance)(states, actions)
-        order = jnp.argsort(~done_ee, stable=True)  # envs needing the test first
-        count = jnp.sum(done_ee)
-        pad = (-E) % K
-        order = jnp.concatenate([order, jnp.zeros((pad,), order.dtype)])
-        reach_v = jax.vmap(reach_fn, in_axes=(0, 0, 0, 0, 0, None))
 
-        def group(i, reached):
-            idx = jax.lax.dynamic_slice(order, (i * K,), (K,))
-            r = reach_v(
+        def packed(need: jax.Array, fn: Callable, out):
+            """out with fn(idx [K]) written at the envs `need` selects, K at a time."""
+            order = jnp.argsort(~need, stable=True)  # the envs needing it first
+            order = jnp.concatenate([order, jnp.full(((-E) % K,), E, order.dtype)])
+            count = jnp.sum(need)
+
+            def group(i, out):
+                idx = jax.lax.dynamic_slice(order, (i * K,), (K,))
+                safe = jnp.minimum(idx, E - 1)
+                use = (i * K + jnp.arange(K)) < count
+                tgt = jnp.where(use, idx, E)  # E: dropped (padding or not needed)
+                new = fn(safe)
+                return jax.tree.map(lambda o, v: o.at[tgt].set(v, mode="drop"), out, new)
+
+            return jax.lax.fori_loop(0, (count + K - 1) // K, group, out)
+
+        def reach_group(idx):
+            return reach_batch_fn(
                 k_reach[idx], config[idx], states.target_pos[idx], states.target_dir[idx],
                 states.occupancy[idx], params,
             )  # fmt: skip
-            use = (i * K + jnp.arange(K)) < count
-            return reached.at[idx].set(jnp.where(use, r, reached[idx]))
 
-        n_groups = (count + K - 1) // K
-        reached = jax.lax.fori_loop(0, n_groups, group, jnp.zeros((E,), jnp.bool_))
+        def reset_group(idx):
+            return jax.vmap(reset, in_axes=(0, None))(k_reset[idx], params)[1]
+
+        reached = packed(done_ee, reach_group, jnp.zeros((E,), jnp.bool_))
+        reset_states = packed(done_ee | done_fail, reset_group, states)  # used where done
         return jax.vmap(_finish, in_axes=(0, 0, 0, 0, 0, 0, 0, None))(
-            k_reset, states, config, valid, done_ee, done_fail, reached, params
+            states, config, valid, done_ee, done_fail, reached, reset_states, params
         )
 
     return Env(

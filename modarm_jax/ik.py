@@ -307,52 +307,66 @@ def _seed(u: jax.Array, c: _SoAChain, k: int) -> jax.Array:
 
 
 def _collides(centres: jax.Array, radius: jax.Array, boxes: Boxes) -> jax.Array:
-    """True when any sphere (radius > 0) intersects an active box. centres [P,3], radius [P]."""
-    lo, hi = boxes.lo[None, :, :], boxes.hi[None, :, :]
-    c = centres[:, None, :]
-    d = jnp.maximum(jnp.maximum(lo - c, c - hi), 0.0)
-    d2 = jnp.sum(d * d, axis=-1)  # [P,K]
-    hit = (d2 < (radius * radius)[:, None]) & (radius[:, None] > 0) & boxes.mask[None, :]
-    return jnp.any(hit)
+    """True when any sphere (radius > 0) intersects an active box. centres [P,3], radius [P].
+    One coordinate at a time ([P,K] arrays, no reduction over the size-3 axis): ~4x faster on
+    CPU than the [P,K,3] form."""
+    d2 = 0.0
+    for a in range(3):
+        c, lo, hi = centres[:, a][:, None], boxes.lo[None, :, a], boxes.hi[None, :, a]
+        d = jnp.maximum(jnp.maximum(lo - c, c - hi), 0.0)
+        d2 = d2 + d * d  # [P,K]
+    r2 = jnp.where(radius > 0, radius * radius, -1.0)[:, None]  # radius 0: never a hit
+    return jnp.any((d2 < r2) & boxes.mask[None, :])
 
 
 @struct.dataclass
 class Grid:
     """Obstacles as an occupancy grid: occupancy [..., nx, ny, nz] bool, cells of edge `cell`
     [m] from the corner `lo` [m] (default: the paper's 8 x 8 x 4 grid of 0.25 m cells over
-    [-1, 1] x [-1, 1] x [0, 1]). Checked exactly for spheres of radius <= cell / 2 by looking
-    only at the 2 x 2 x 2 cells around each sphere, instead of every cell."""
+    [-1, 1] x [-1, 1] x [0, 1]). Checked exactly (any radius) against the occupied cells
+    only, a few at a time, so a sparse grid costs little."""
 
     occupancy: jax.Array
     lo: tuple[float, float, float] = struct.field(pytree_node=False, default=(-1.0, -1.0, 0.0))
     cell: float = struct.field(pytree_node=False, default=0.25)
 
 
+_GRID_CHUNK = 8  # occupied cells tested per pass of _grid_collides
+
+
 def _grid_collides(centres: jax.Array, radius: jax.Array, grid: Grid) -> jax.Array:
-    """True when any sphere (radius > 0) intersects an occupied cell. centres [P,3]."""
-    occ = grid.occupancy
-    shape = jnp.asarray(occ.shape[-3:])
-    lo = jnp.asarray(grid.lo, jnp.float32)
-    base = jnp.floor((centres - lo) / grid.cell - 0.5).astype(jnp.int32)  # [P,3]
-    hit = jnp.zeros(centres.shape[0], bool)
-    for offset in (
-        (0, 0, 0),
-        (0, 0, 1),
-        (0, 1, 0),
-        (0, 1, 1),
-        (1, 0, 0),
-        (1, 0, 1),
-        (1, 1, 0),
-        (1, 1, 1),
-    ):
-        idx = base + jnp.asarray(offset, jnp.int32)
-        inside = jnp.all((idx >= 0) & (idx < shape), axis=-1)
-        idc = jnp.clip(idx, 0, shape - 1)
-        cell_lo = lo + idc.astype(jnp.float32) * grid.cell
-        d = jnp.maximum(jnp.maximum(cell_lo - centres, centres - cell_lo - grid.cell), 0.0)
-        near = jnp.sum(d * d, axis=-1) < radius * radius
-        hit = hit | (inside & near & occ[idc[:, 0], idc[:, 1], idc[:, 2]])
-    return jnp.any(hit & (radius > 0))
+    """True when any sphere (radius > 0) intersects an occupied cell (closed box). centres [P,3].
+
+    The occupied cells are packed to the front (cumsum compaction) and tested as boxes
+    _GRID_CHUNK at a time, for ceil(occupied / _GRID_CHUNK) passes, one coordinate array at
+    a time: dense arithmetic instead of a gather per sphere and neighbouring cell, ~4x faster
+    on CPU for the sparse grids of the paper's tasks. Under vmap the pass count is the
+    batch's maximum."""
+    shape = grid.occupancy.shape[-3:]
+    flat = grid.occupancy.reshape(-1)
+    n, ch = flat.shape[0], _GRID_CHUNK
+    corner = np.stack(np.meshgrid(*(np.arange(k) for k in shape), indexing="ij"), axis=-1)
+    corner = corner.reshape(-1, 3) * grid.cell + np.asarray(grid.lo)  # [n,3] cell corners
+    corner = jnp.asarray(np.concatenate([corner, np.zeros(((-n) % ch, 3))]), jnp.float32)
+    occupied = flat.astype(jnp.int32)
+    count = jnp.sum(occupied)
+    slot = jnp.where(flat, jnp.cumsum(occupied) - 1, corner.shape[0])  # rank of each cell
+    order = jnp.zeros((corner.shape[0],), jnp.int32)
+    order = order.at[slot].set(jnp.arange(n, dtype=jnp.int32), mode="drop")
+    r2 = jnp.where(radius > 0, radius * radius, -1.0)[:, None]  # radius 0: never a hit
+    c = [centres[:, a][:, None] for a in range(3)]  # [P,1] each
+
+    def one_pass(t, hit):
+        lo = corner[jax.lax.dynamic_slice(order, (t * ch,), (ch,))]  # [ch,3]
+        d2 = 0.0
+        for a in range(3):
+            lo_a = lo[:, a][None, :]
+            d = jnp.maximum(jnp.maximum(lo_a - c[a], c[a] - lo_a - grid.cell), 0.0)
+            d2 = d2 + d * d  # [P,ch]
+        valid = t * ch + jnp.arange(ch) < count
+        return hit | jnp.any((d2 < r2) & valid[None, :])
+
+    return jax.lax.fori_loop(0, (count + ch - 1) // ch, one_pass, jnp.bool_(False))
 
 
 def _lane_collision_free(

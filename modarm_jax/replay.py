@@ -31,6 +31,8 @@ __all__ = [
     "init",
     "add",
     "sample",
+    "sample_slots",
+    "items",
     "update_priorities",
     "priority",
     "importance_weights",
@@ -91,6 +93,26 @@ def importance_weights(probs: jax.Array, size: jax.Array, beta: jax.Array | floa
     return jnp.where(valid, w, 0.0)
 
 
+def sample_slots(
+    state: ReplayState, key: jax.Array, batch_size: int, beta: jax.Array | float = 0.0
+) -> tuple[jax.Array, jax.Array]:
+    """The slots of a `sample` and their importance weights, without reading the items
+    (read them with `items`). Returns (slots [B] int32, weights [B])."""
+    if state.prioritized:
+        idx, p, tot = sumtree.sample_with_total(state.tree, key, batch_size)
+        probs = jnp.where(tot > 0, p / jnp.where(tot > 0, tot, 1.0), 0.0)
+        weights = importance_weights(probs, state.size.astype(jnp.float32), beta)
+    else:
+        idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(state.size, 1))
+        weights = jnp.where(state.size > 0, 1.0, 0.0) * jnp.ones((batch_size,), jnp.float32)
+    return idx.astype(jnp.int32), weights
+
+
+def items(state: ReplayState, slots: jax.Array) -> Any:
+    """The stored items at `slots` [B] (a pytree of [B, ...] arrays)."""
+    return jax.tree.map(lambda s: s[slots], state.storage)
+
+
 def sample(
     state: ReplayState, key: jax.Array, batch_size: int, beta: jax.Array | float = 0.0
 ) -> tuple[Any, jax.Array, jax.Array]:
@@ -98,16 +120,8 @@ def sample(
 
     Prioritized: stratified proportional sampling. Uniform: uniform over stored items, weights 1.
     Requires size >= 1 (callers guard); with an empty buffer the weights are all 0."""
-    if state.prioritized:
-        idx, p = sumtree.sample(state.tree, key, batch_size)
-        tot = sumtree.total(state.tree)
-        probs = jnp.where(tot > 0, p / jnp.where(tot > 0, tot, 1.0), 0.0)
-        weights = importance_weights(probs, state.size.astype(jnp.float32), beta)
-    else:
-        idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(state.size, 1))
-        weights = jnp.where(state.size > 0, 1.0, 0.0) * jnp.ones((batch_size,), jnp.float32)
-    items = jax.tree.map(lambda s: s[idx], state.storage)
-    return items, idx.astype(jnp.int32), weights
+    idx, weights = sample_slots(state, key, batch_size, beta)
+    return items(state, idx), idx, weights
 
 
 def priority(td_error: jax.Array, alpha: jax.Array | float, eps: jax.Array | float) -> jax.Array:
@@ -121,14 +135,20 @@ def update_priorities(
     td_errors: jax.Array,
     alpha: jax.Array | float,
     eps: jax.Array | float = 1e-6,
+    where: jax.Array | bool = True,
 ) -> ReplayState:
     """Set p_i = (|delta_i| + eps)^alpha for sampled slots; raise the running max priority.
-    No-op for uniform replay. Duplicate slots: the last one wins."""
+    No-op for uniform replay. Duplicate slots: the last one wins. `where` (a bool scalar,
+    may be traced): when False the tree and the max are left as they are (the slots get their
+    own priority back), so that a learner can run unconditionally instead of inside a
+    lax.cond, which copies the whole tree on CPU."""
     if not state.prioritized:
         return state
     p = priority(td_errors, alpha, eps)
+    p = jnp.where(where, p, sumtree.get(state.tree, indices))
     tree = sumtree.update(state.tree, indices, p)
-    return state.replace(tree=tree, max_priority=jnp.maximum(state.max_priority, jnp.max(p)))
+    new_max = jnp.where(where, jnp.maximum(state.max_priority, jnp.max(p)), state.max_priority)
+    return state.replace(tree=tree, max_priority=new_max)
 
 
 def total_bytes(state: ReplayState) -> int:

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-__all__ = ["SumTreeState", "init", "add", "update", "sample", "total", "get", "depth"]
+__all__ = ["SumTreeState", "init", "add", "update", "sample", "sample_with_total", "total", "get", "depth"]
 
 
 @struct.dataclass
@@ -113,26 +113,46 @@ def add(state: SumTreeState, priorities: jax.Array) -> tuple[SumTreeState, jax.A
     )
 
 
-def _descend(nodes: jax.Array, capacity: int, values: jax.Array) -> jax.Array:
-    """Leaf nodes reached by prefix-sum values [B]; never enters a zero-sum subtree."""
+def _descend(nodes: jax.Array, capacity: int, values: jax.Array, total: jax.Array | None = None):
+    """(leaf nodes [B] reached by prefix-sum values [B], their priorities [B], the total);
+    never enters a zero-sum subtree. `total` (default: the root) seeds the descent; the total
+    returned is recomputed inside the loop (root = fl(left + right) exactly). Everything the
+    caller needs from the tree comes out of this one loop: a separate read of `nodes` that no
+    later write depends on makes XLA:CPU copy the whole tree before the next priority update
+    (and XLA forwards a loop-invariant value to the loop's input, hence the recomputation)."""
     n = capacity
 
-    def level(_, carry):
-        node, v = carry
+    def level(i, carry):
+        node, v, s, tot = carry
         internal = node < n - 1
         left = jnp.where(internal, 2 * node + 1, node)
         right = jnp.where(internal, 2 * node + 2, node)
         ls, rs = nodes[left], nodes[right]
+        # at level 0 every lane is at the root, and the root is exactly fl(left + right)
+        tot = jnp.where(i == 0, ls + rs, tot)
         go_right = internal & (rs > 0) & ((v >= ls) | (ls <= 0))
         child_sum = jnp.where(go_right, rs, ls)
         v = jnp.where(go_right, v - ls, v)
         v = jnp.where(internal, jnp.clip(v, 0.0, child_sum), v)
         node = jnp.where(internal, jnp.where(go_right, right, left), node)
-        return node, v
+        s = jnp.where(internal, child_sum, s)
+        return node, v, s, tot
 
-    node0 = jnp.zeros(values.shape, jnp.int32)
-    node, _ = jax.lax.fori_loop(0, depth(n), level, (node0, values))
-    return node
+    start = jnp.broadcast_to(nodes[0] if total is None else total, values.shape)
+    carry = (jnp.zeros(values.shape, jnp.int32), values, start, start)
+    node, _, p, tot = jax.lax.fori_loop(0, depth(n), level, carry)
+    return node, p, tot[0]
+
+
+def sample_with_total(
+    state: SumTreeState, key: jax.Array, batch_size: int
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """`sample` plus the total priority at sampling time: (slots [B], priorities [B], total)."""
+    u = jax.random.uniform(key, (batch_size,), jnp.float32)
+    tot = total(state)
+    values = (jnp.arange(batch_size, dtype=jnp.float32) + u) / batch_size * tot
+    node, p, tot = _descend(state.nodes, state.capacity, values, tot)
+    return node - (state.capacity - 1), p, tot
 
 
 def sample(state: SumTreeState, key: jax.Array, batch_size: int) -> tuple[jax.Array, jax.Array]:
@@ -140,7 +160,5 @@ def sample(state: SumTreeState, key: jax.Array, batch_size: int) -> tuple[jax.Ar
     equal strata of [0, total). Returns (slots [B] int32, their priorities [B] float32).
     Every returned slot has priority > 0 whenever total > 0; if total == 0 all slots are 0 and
     priorities are 0 (guard on `total(state) > 0`)."""
-    u = jax.random.uniform(key, (batch_size,), jnp.float32)
-    values = (jnp.arange(batch_size, dtype=jnp.float32) + u) / batch_size * total(state)
-    node = _descend(state.nodes, state.capacity, values)
-    return node - (state.capacity - 1), state.nodes[node]
+    slots, p, _ = sample_with_total(state, key, batch_size)
+    return slots, p

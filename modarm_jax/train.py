@@ -165,23 +165,40 @@ def make_train_fns(config: TrainConfig, env: Env | None = None) -> TrainFns:
             step=jnp.zeros((), jnp.int32),
         )
 
-    def learn(params, target_params, opt_state, rep, key, hp: HParams):
+    def learn(params, target_params, opt_state, rep, key, hp: HParams, active):
+        """`updates_per_iteration` gradient steps; where `active` is False they are computed
+        and then dropped. Only the read of the sampled items sits in a lax.cond: passing the
+        networks or the replay through a cond makes XLA:CPU copy them (the 1e6 replay's tree
+        is 8 MB), and without a cond it fuses `replay.add`'s write into this read, which then
+        needs the old buffer: a copy of the whole replay every iteration."""
+        empty = jax.tree.map(lambda x: jnp.zeros((B, *x.shape[1:]), x.dtype), rep.storage)
+
         def one(carry, k):
             params, opt_state, rep = carry
-            items, idx, w = replay.sample(rep, k, B, hp.beta)
+            idx, w = replay.sample_slots(rep, k, B, hp.beta)
+            items = jax.lax.cond(active, lambda: replay.items(rep, idx), lambda: empty)
             batch = jax.vmap(
                 lambda it: replay.decode_transition(it, env.grid_shape, env.action_mask)
             )(items)
-            params, opt_state, loss, aux = dqn.update_step(
+            new_params, new_opt, loss, aux = dqn.update_step(
                 params, target_params, opt_state, optimizer(hp), q_apply, batch, w, hp.gamma, double
             )
-            rep = replay.update_priorities(rep, idx, aux["td_error"], hp.alpha, hp.priority_eps)
+            params, opt_state = jax.tree.map(
+                lambda a, b: jnp.where(active, a, b), (new_params, new_opt), (params, opt_state)
+            )
+            rep = replay.update_priorities(
+                rep, idx, aux["td_error"], hp.alpha, hp.priority_eps, where=active
+            )
             return (params, opt_state, rep), (loss, aux["max_q"])
 
         n_up = config.updates_per_iteration
         keys = key[None] if n_up == 1 else jax.random.split(key, n_up)
         (params, opt_state, rep), (loss, max_q) = jax.lax.scan(one, (params, opt_state, rep), keys)
-        return params, opt_state, rep, jnp.mean(loss), jnp.mean(max_q)
+        zero = jnp.zeros(())
+        return (
+            params, opt_state, rep,
+            jnp.where(active, jnp.mean(loss), zero), jnp.where(active, jnp.mean(max_q), zero),
+        )  # fmt: skip
 
     def iteration(state: TrainState, hp: HParams) -> tuple[TrainState, dict]:
         # few PRNG calls: each one costs ~0.5 s of XLA compile time on CPU
@@ -201,16 +218,8 @@ def make_train_fns(config: TrainConfig, env: Env | None = None) -> TrainFns:
 
         can_learn = (state.step >= config.learning_starts) & (rep.size >= B)
 
-        def do_learn(args):
-            params, opt_state, rep = args
-            return learn(params, state.target_params, opt_state, rep, k_learn, hp)
-
-        def skip(args):
-            params, opt_state, rep = args
-            return params, opt_state, rep, jnp.zeros(()), jnp.zeros(())
-
-        params, opt_state, rep, loss, max_q_batch = jax.lax.cond(
-            can_learn, do_learn, skip, (state.params, state.opt_state, rep)
+        params, opt_state, rep, loss, max_q_batch = learn(
+            state.params, state.target_params, state.opt_state, rep, k_learn, hp, can_learn
         )
         step = state.step + 1
         target = optax.periodic_update(params, state.target_params, step, config.target_sync_period)

@@ -32,7 +32,7 @@ from modarm_jax.env import Env, EnvParams, ModuleTable, TaskSet, make_env
 from modarm_jax.errors import ModarmError
 from modarm_jax.ik import IKConfig
 from modarm_jax.library import Library, load_library
-from modarm_jax.reach import make_reach_fn
+from modarm_jax.reach import make_reach_batch_fn, make_reach_fn
 from modarm_jax.tasks import tasks_occupancy
 from modarm_jax.train import HParams, TrainConfig, TrainState, _jitted, run_training
 
@@ -186,7 +186,13 @@ def make_design_env(
             target_dir=jnp.asarray(tasks.direction, jnp.float32),
             occupancy=jnp.asarray(tasks_occupancy(tasks)),
         )
-    out = make_env(table, make_reach_fn(tables, ik_config), task_set=task_set), tables
+    env = make_env(
+        table,
+        make_reach_fn(tables, ik_config),
+        task_set=task_set,
+        reach_batch_fn=make_reach_batch_fn(tables, ik_config),
+    )
+    out = env, tables
     if tasks is None:
         _ENV_CACHE[cache_key] = out
     return out

@@ -123,7 +123,7 @@ def test_zero_priority_slots_never_sampled_after_large_values(jitted):
     assert set(np.asarray(idx).ravel().tolist()) == {4, 9}
     assert np.all(np.asarray(p) > 0)
     # the boundary value u * total == total must also land on a non-empty leaf
-    node = sumtree._descend(state.nodes, cap, jnp.array([0.0, 4e-6, 1.0]))
+    node, _, _ = sumtree._descend(state.nodes, cap, jnp.array([0.0, 4e-6, 1.0]))
     assert set((np.asarray(node) - (cap - 1)).tolist()) <= {4, 9}
 
 
