@@ -79,6 +79,55 @@ def full_budget(lib, name: str) -> dict:
     }
 
 
+def reach_accuracy(lib, n: int = 8192) -> list[dict]:
+    """Share of the designs a thorough reference (16 restarts x 192 DLS iterations) finds
+    reachable that the env's reach test also finds, on n random designs (base, 5-12 body
+    modules with >= 3 joint modules, gripper) x random tasks (the env's distribution)."""
+    import jax.numpy as jnp
+
+    from modarm_jax.assembly import module_tables
+    from modarm_jax.env import EnvParams
+    from modarm_jax.ik import IKConfig
+    from modarm_jax.reach import make_reach_batch_fn
+    from modarm_jax.training import ENV_IK_CONFIG
+
+    tables = module_tables(lib)
+    rng = np.random.default_rng(1)
+    ee = [i for i, m in enumerate(lib.modules) if m.end_effector][0]
+    bases = [i for i, m in enumerate(lib.modules) if m.kind == "base"]
+    others = [i for i, m in enumerate(lib.modules) if m.kind != "base" and not m.end_effector]
+    joints = [i for i in others if int(tables.num_joints[i]) > 0]
+    mods = np.full((n, 15), -1, np.int32)
+    for k in range(n):
+        body = list(rng.choice(others, rng.integers(5, 13)))
+        for j in rng.choice(len(body), 3, replace=False):
+            body[j] = rng.choice(joints)
+        seq = [rng.choice(bases), *body, ee]
+        mods[k, : len(seq)] = seq
+    pos = rng.uniform([-0.5, -0.5, 0.0], [0.5, 0.5, 1.0], (n, 3)).astype(np.float32)
+    d = rng.normal(size=(n, 3))
+    d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    occ = rng.uniform(size=(n, 8, 8, 4)) < 0.005
+    keys = jax.random.split(jax.random.key(0), n)
+    args = (jnp.asarray(mods), jnp.asarray(pos), jnp.asarray(d), jnp.asarray(occ), EnvParams())
+    configs = [
+        ("reference", IKConfig(restarts=16, iterations=192)),
+        ("env (ENV_IK_CONFIG)", ENV_IK_CONFIG),
+        ("96 iterations", dataclasses.replace(ENV_IK_CONFIG, iterations=96)),
+    ]
+    rows, ref = [], None
+    for name, cfg in configs:
+        r = np.asarray(jax.jit(make_reach_batch_fn(tables, cfg))(keys, *args))
+        ref = r if ref is None else ref
+        rows.append({
+            "ik": name, "restarts": cfg.restarts, "iterations": cfg.iterations,
+            "reached": float(r.mean()), "recall_vs_reference": float(r[ref].mean()),
+            "reached_not_by_reference": int((r & ~ref).sum()), "designs": n,
+        })  # fmt: skip
+        print(rows[-1], flush=True)
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer iterations, no full budget")
@@ -90,18 +139,21 @@ def main() -> None:
     rows = []
     for E in (1, 16, 256):
         cfg = dataclasses.replace(base_cfg, num_envs=E, learning_starts=4)
-        iters = 50 if args.quick else (600 if E == 1 else 300 if E == 16 else 60)
+        iters = 50 if args.quick else (600 if E == 1 else 300)
         rows.append(throughput(env, cfg, hp, iters))
         print(rows[-1], flush=True)
     budgets = [] if args.quick else [full_budget(lib, "paper16"), full_budget(lib, "paper")]
     for b in budgets:
         print(b, flush=True)
+    accuracy = [] if args.quick else reach_accuracy(lib)
     out = {
         "command": "python experiments/bench_train.py" + (" --quick" if args.quick else ""),
         "library": "library/ (13 modules)",
-        "reach": "batched DLS IK, 4 restarts, obstacles from the 8x8x4 grid",
+        "reach": "batched DLS IK (training.ENV_IK_CONFIG: 4 restarts x 48 iterations), "
+        "obstacles from the 8x8x4 grid",
         "throughput": rows,
         "paper_budget": budgets,
+        "reach_accuracy": accuracy,
         "peak_rss_mb": peak_rss_mb(),
         "replay_bytes_per_transition": None,
         "machine": {

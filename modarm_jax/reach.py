@@ -124,9 +124,9 @@ def make_reach_batch_fn(tables: ModuleTables, config: IKConfig = IKConfig(restar
         prm = IKParams(eps_p=params.eps_p, eps_n=params.eps_n)
         grid = Grid(occupancy)
         res = solve(chains, target_pos, target_dir, keys, grid, config, prm)
-        inside = jax.vmap(
-            lambda p, o: _grid_collides(p[None], jnp.full((1,), 1e-6), Grid(o))
-        )(target_pos, occupancy)
+        inside = jax.vmap(lambda p, o: _grid_collides(p[None], jnp.full((1,), 1e-6), Grid(o)))(
+            target_pos, occupancy
+        )
         return res.reached & ~inside
 
     return reach_batch_fn

@@ -22,7 +22,17 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-__all__ = ["SumTreeState", "init", "add", "update", "sample", "sample_with_total", "total", "get", "depth"]
+__all__ = [
+    "SumTreeState",
+    "init",
+    "add",
+    "update",
+    "sample",
+    "sample_with_total",
+    "total",
+    "get",
+    "depth",
+]
 
 
 @struct.dataclass

@@ -692,12 +692,13 @@ _ENVS: dict = {}
 
 
 def _design_env(library: Library, ik_restarts: int, train_tasks: Tasks | None):
-    from modarm_jax.training import make_design_env
+    from modarm_jax.training import ENV_IK_CONFIG, make_design_env
 
     key = (_digest(list(library.names), str(library.path)), ik_restarts,
            None if train_tasks is None else _digest(*jax.tree.leaves(train_tasks)))  # fmt: skip
     if key not in _ENVS:
-        _ENVS[key] = make_design_env(library, IKConfig(restarts=ik_restarts), tasks=train_tasks)
+        cfg = dataclasses.replace(ENV_IK_CONFIG, restarts=ik_restarts)
+        _ENVS[key] = make_design_env(library, cfg, tasks=train_tasks)
     return _ENVS[key]
 
 

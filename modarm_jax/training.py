@@ -49,6 +49,7 @@ __all__ = [
     "load_params",
     "hparams_for_tasks",
     "greedy_designs",
+    "ENV_IK_CONFIG",
 ]
 
 
@@ -157,10 +158,16 @@ def _tasks_fingerprint(tasks) -> str | None:
 
 _ENV_CACHE: dict = {}
 
+# The reach test of the training environment: 4 restarts x 48 DLS iterations. Against a
+# 16-restart, 192-iteration reference on 8,192 random designs and tasks it finds 94.6% of the
+# reachable ones, 96 iterations 95.1% (`python experiments/bench_train.py`, reach_accuracy),
+# at about half the cost of the step's reach group.
+ENV_IK_CONFIG = IKConfig(restarts=4, iterations=48)
+
 
 def make_design_env(
     library: Library,
-    ik_config: IKConfig = IKConfig(restarts=4),  # noqa: B008
+    ik_config: IKConfig = ENV_IK_CONFIG,
     tasks=None,
 ) -> tuple[Env, ModuleTables]:
     """The paper's design MDP on a module library, reach from the batched IK with obstacles.
@@ -349,7 +356,7 @@ def train_design(
     resume: bool = True,
     progress: bool = True,
     checkpoint_every_s: float = 10.0,
-    ik_config: IKConfig = IKConfig(restarts=4),  # noqa: B008
+    ik_config: IKConfig = ENV_IK_CONFIG,
     tasks=None,
 ) -> Checkpoint:
     """Train a Q-network on a library; write config.json, checkpoint.msgpack, params.msgpack,
