@@ -1,7 +1,7 @@
 """Training benchmark on the bundled library with the real IK reach test.
 
 Measures, on this machine: environment steps/s and gradient updates/s of the jitted training
-loop for 1, 16 and 256 parallel environments (replay capacity 1e6 as in the paper), compile
+loop for 1, 16 and 256 parallel environments (median of 3 timed calls) (replay capacity 1e6 as in the paper), compile
 time, wall time of the whole paper budget (15,000 environment steps with their IK evaluations,
 including compilation) for the `paper` (1 env) and `paper16` (16 envs) presets, and peak
 resident memory. Writes experiments/results/train_bench.json.
@@ -44,10 +44,13 @@ def throughput(env, config, hp, iters: int) -> dict:
     compile_s = time.perf_counter() - t0
     state, m = run(state, hp, iters)  # second length compiles once more
     jax.block_until_ready(state.step)
-    t0 = time.perf_counter()
-    state, m = run(state, hp, iters)
-    jax.block_until_ready(state.step)
-    dt = time.perf_counter() - t0
+    times = []
+    for _ in range(3):  # the median of 3 timed calls (the machine's load varies)
+        t0 = time.perf_counter()
+        state, m = run(state, hp, iters)
+        jax.block_until_ready(state.step)
+        times.append(time.perf_counter() - t0)
+    dt = float(np.median(times))
     learned = int(np.asarray(m["learned"]).sum())
     return {
         "num_envs": config.num_envs,

@@ -846,10 +846,12 @@ def _diagnose(
         sub = _take_tasks(tasks, rest)
         free = sub.replace(box_mask=np.zeros_like(np.asarray(sub.box_mask)))
         k1, k2 = jax.random.split(key)
-        e_free = evaluate(library, cands, free, key=k1, ik_config=cfg, w_j=w_j, w_m=w_m)
+        e_free = evaluate(
+            library, cands, free, key=k1, ik_config=cfg, w_j=w_j, w_m=w_m, fixed_shapes=True
+        )
         e_pos = evaluate(
             library, cands, free.replace(eps_n=np.full(len(rest), 2.0)), key=k2, ik_config=cfg,
-            ik_params=IKParams(dir_weight=0.0), w_j=w_j, w_m=w_m,
+            ik_params=IKParams(dir_weight=0.0), w_j=w_j, w_m=w_m, fixed_shapes=True,
         )  # fmt: skip
         for j, t in enumerate(rest):
             pe_ok = e_free.pos_err[:, j] <= eps_p[t]
@@ -1074,7 +1076,10 @@ def search(
 
     ranked = _ranked(sc)
     cands = [d for d, _ in ranked[: top_k + 1]]
-    ev = evaluate(library, cands, ptasks, key=k_final, ik_config=final_config, w_j=w_j, w_m=w_m)
+    ev = evaluate(
+        library, cands, ptasks, key=k_final, ik_config=final_config, w_j=w_j, w_m=w_m,
+        fixed_shapes=True,
+    )  # fmt: skip
     order = sorted(
         range(len(cands)),
         key=lambda i: (-ev.total_score[i], -sc.cache[cands[i]].total, len(cands[i]), cands[i]),

@@ -95,19 +95,25 @@ def evaluate(
     num_slots: int | None = None,
     chunk: int = 4096,
     chains: list[Chain] | None = None,
+    fixed_shapes: bool = False,
 ) -> Evaluation:
     """Evaluate designs (Design, names, or a list of them) on tasks with the batched IK.
 
     The solver works to the strictest tolerance among the tasks; `reached` is then judged per
     task with its own eps_p / eps_n. Lanes (design, task) run in chunks of at most `chunk`.
     num_slots: padded joint slots; None picks 8 when every design has at most 8 joints, else 15
-    (fewer slots: less work per iteration and a shorter compile).
+    (fewer slots: less work per iteration and a shorter compile). fixed_shapes: keep the full
+    padded sphere count instead of trimming it, so that calls on different designs share at
+    most two compilations (8 or 15 slots; for many small calls, e.g. every search's final check).
     """
     ds = as_designs(library, designs)
     if num_slots is None:
-        num_slots = SMALL_SLOTS if max(d.num_joints for d in ds) <= SMALL_SLOTS else NUM_SLOTS
+        small = max(d.num_joints for d in ds) <= SMALL_SLOTS
+        num_slots = SMALL_SLOTS if small else NUM_SLOTS
     if chains is None:
-        chains = trim_spheres([compile_chain(d, num_slots=num_slots) for d in ds])
+        chains = [compile_chain(d, num_slots=num_slots) for d in ds]
+        if not fixed_shapes:
+            chains = trim_spheres(chains)
     key = jax.random.PRNGKey(0) if key is None else key
     cfg = ik_config or IKConfig(restarts=8)
     eps_p = np.asarray(tasks.eps_p, dtype=np.float64)

@@ -93,19 +93,25 @@ def test_spheres_cover_mujoco_collisions(designs):
 
 
 def test_grid_check_equals_box_check_over_occupied_cells():
-    """The 2x2x2-neighbourhood grid check is exact for spheres of radius <= cell/2: it agrees
-    with testing every occupied cell as a box."""
+    """The grid check (occupied cells packed and tested a chunk at a time) is exact for any
+    radius: it agrees with testing every occupied cell as a box, also vmapped over grids with
+    different numbers of occupied cells (0, fewer than a chunk, many chunks)."""
     from modarm_jax.ik import Grid, _grid_collides
     from modarm_jax.reach import grid_boxes
 
     rng = np.random.default_rng(3)
-    occ = jnp.asarray(rng.random((8, 8, 4)) < 0.2)
-    boxes = grid_boxes(occ)
+    G = 6
+    density = np.array([0.0, 0.005, 0.02, 0.2, 0.5, 1.0])
+    occ = jnp.asarray(rng.random((G, 8, 8, 4)) < density[:, None, None, None])
+    boxes = jax.vmap(grid_boxes)(occ)
     centres = jnp.asarray(
-        rng.uniform([-1.2, -1.2, -0.2], [1.2, 1.2, 1.2], (4000, 1, 3)), jnp.float32
+        rng.uniform([-1.2, -1.2, -0.2], [1.2, 1.2, 1.2], (G, 700, 1, 3)), jnp.float32
     )
-    radius = jnp.asarray(rng.uniform(0.0, 0.125, (4000, 1)), jnp.float32)
-    by_grid = jax.vmap(lambda c, r: _grid_collides(c, r, Grid(occ)))(centres, radius)
-    by_box = jax.vmap(lambda c, r: _collides(c, r, boxes))(centres, radius)
-    assert 0.1 < float(np.mean(by_box)) < 0.9  # both outcomes are common
+    radius = jnp.asarray(rng.uniform(0.0, 0.4, (G, 700, 1)), jnp.float32)
+    by_grid = jax.vmap(jax.vmap(lambda c, r, o: _grid_collides(c, r, Grid(o)), (0, 0, None)))(
+        centres, radius, occ
+    )
+    by_box = jax.vmap(jax.vmap(_collides, (0, 0, None)))(centres, radius, boxes)
+    assert 0.1 < float(np.mean(by_box[3])) < 0.9  # both outcomes are common
+    assert not np.any(by_box[0])
     np.testing.assert_array_equal(by_grid, by_box)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
+import re
 
 import jax
 import jax.numpy as jnp
@@ -152,3 +154,21 @@ def test_paper_preset_and_epsilon_schedule():
     assert (h.gamma, h.learning_rate, h.alpha, h.beta) == (0.95, 2.5e-4, 0.4, 0.6)
     eps = T.epsilon(h, jnp.array([0, 1000, 9000, 15000]))
     np.testing.assert_allclose(eps, [1.0, 0.9, 0.1, 0.1], rtol=1e-6)
+
+
+def test_iteration_does_not_copy_the_replay(toy):
+    """The compiled training iteration updates the replay in place. (A lax.cond around the
+    learner, a separate read of the SumTree, or sampling fused with the add each made XLA:CPU
+    copy the whole buffer or tree every iteration: ~6 ms per step with the 1e6 replay.)"""
+    _, _, env = toy
+    cap = 5003  # a size no other array has
+    config = dataclasses.replace(LEARN, replay_capacity=cap, num_envs=2)
+    fns = T.make_train_fns(config, env)
+    state = jax.eval_shape(fns.init, jax.random.key(0), HP)
+    hlo = jax.jit(fns.run, static_argnums=2, donate_argnums=0).lower(state, HP, 2).compile()
+    copies = [
+        line.strip()[:120]
+        for line in hlo.as_text().splitlines()
+        if " copy(" in line and re.search(rf"\[({cap}|{2 * cap - 1})[,\]]", line)
+    ]
+    assert not copies, copies

@@ -197,3 +197,38 @@ def test_ddqn_search_trains_on_the_spot(tiny_library):
     tiny_library.design(r.design)
     assert r.train_time > 0 and r.checkpoint is None
     assert any("trained on these tasks" in n for n in r.notes)
+
+
+def test_batched_reach_equals_vmapped_reach(tiny_library):
+    """The env's batched reach test (one solve over K per-lane chains) gives exactly the
+    answers of vmapping the one-design reach test, obstacles and per-design keys included."""
+    import jax.numpy as jnp
+
+    from modarm_jax.assembly import module_tables
+    from modarm_jax.env import EnvParams
+    from modarm_jax.ik import IKConfig
+    from modarm_jax.reach import make_reach_batch_fn, make_reach_fn
+
+    lib = tiny_library
+    tables = module_tables(lib)
+    cfg = IKConfig(restarts=2, iterations=12)
+    rng = np.random.default_rng(0)
+    ee = [i for i, m in enumerate(lib.modules) if m.end_effector][0]
+    bases = [i for i, m in enumerate(lib.modules) if m.kind == "base"]
+    body = [i for i, m in enumerate(lib.modules) if m.kind != "base" and not m.end_effector]
+    K = 6
+    mods = np.full((K, 15), -1, np.int32)
+    for k in range(K):
+        seq = [rng.choice(bases), *rng.choice(body, rng.integers(2, 7)), ee]
+        mods[k, : len(seq)] = seq
+    pos = jnp.asarray(rng.uniform([-0.5, -0.5, 0.0], [0.5, 0.5, 1.0], (K, 3)), jnp.float32)
+    d = rng.normal(size=(K, 3))
+    d = jnp.asarray(d / np.linalg.norm(d, axis=1, keepdims=True), jnp.float32)
+    occ = jnp.asarray(rng.random((K, 8, 8, 4)) < np.linspace(0, 0.3, K)[:, None, None, None])
+    keys = jax.random.split(jax.random.key(3), K)
+    prm = EnvParams(eps_p=0.3, eps_n=0.5)  # loose, so that both answers occur
+    one = jax.jit(jax.vmap(make_reach_fn(tables, cfg), in_axes=(0, 0, 0, 0, 0, None)))
+    batch = jax.jit(make_reach_batch_fn(tables, cfg))
+    a = np.asarray(one(keys, jnp.asarray(mods), pos, d, occ, prm))
+    b = np.asarray(batch(keys, jnp.asarray(mods), pos, d, occ, prm))
+    np.testing.assert_array_equal(a, b)
