@@ -1,7 +1,8 @@
 """Training benchmark on the bundled library with the real IK reach test.
 
 Measures, on this machine: environment steps/s and gradient updates/s of the jitted training
-loop for 1, 16 and 256 parallel environments (median of 3 timed calls) (replay capacity 1e6 as in the paper), compile
+loop for 1, 16 and 256 parallel environments (median of 3 timed calls, each size in its own
+process) (replay capacity 1e6 as in the paper), compile
 time, wall time of the whole paper budget (15,000 environment steps with their IK evaluations,
 including compilation) for the `paper` (1 env) and `paper16` (16 envs) presets, and peak
 resident memory. Writes experiments/results/train_bench.json.
@@ -15,6 +16,8 @@ import argparse
 import dataclasses
 import json
 import resource
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -135,15 +138,26 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer iterations, no full budget")
     ap.add_argument("--out", default=str(ROOT / "experiments/results/train_bench.json"))
+    ap.add_argument("--throughput-only", type=int, default=0, help=argparse.SUPPRESS)
     args = ap.parse_args()
     lib = load_library(ROOT / "library")
     env, _ = make_design_env(lib)
     base_cfg, hp = preset("paper")
-    rows = []
-    for E in (1, 16, 256):
+    if args.throughput_only:  # one row, in this (fresh) process; printed as JSON
+        E = args.throughput_only
         cfg = dataclasses.replace(base_cfg, num_envs=E, learning_starts=4)
         iters = 50 if args.quick else (600 if E == 1 else 300)
-        rows.append(throughput(env, cfg, hp, iters))
+        print("ROW " + json.dumps(throughput(env, cfg, hp, iters)), flush=True)
+        return
+    rows = []
+    for E in (1, 16, 256):
+        # each in a fresh process: after the 1- and 16-env runs, the same process measured the
+        # 256-env loop ~20% slower (43k vs 53k env steps/s)
+        cmd = [sys.executable, __file__, "--throughput-only", str(E)]
+        out = subprocess.run(
+            cmd + (["--quick"] if args.quick else []), capture_output=True, text=True, check=True
+        ).stdout
+        rows.append(json.loads(next(x for x in out.splitlines() if x.startswith("ROW "))[4:]))
         print(rows[-1], flush=True)
     budgets = [] if args.quick else [full_budget(lib, "paper16"), full_budget(lib, "paper")]
     for b in budgets:
