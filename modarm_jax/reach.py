@@ -97,6 +97,11 @@ def reach_designs(
     )
 
 
+def _target_blocked(target_pos: jax.Array, occupancy: jax.Array) -> jax.Array:
+    """A target inside (or on the boundary of) an occupied cell is unreachable."""
+    return _grid_collides(target_pos[None], jnp.full((1,), 1e-6), Grid(occupancy))
+
+
 def make_reach_fn(tables: ModuleTables, config: IKConfig = IKConfig(restarts=4)):  # noqa: B008
     """reach_fn(key, modules [N], target_pos [3], target_dir [3], occupancy [8,8,4], params)
     -> bool for the environment; params supplies eps_p and eps_n (e.g. env.EnvParams)."""
@@ -105,9 +110,7 @@ def make_reach_fn(tables: ModuleTables, config: IKConfig = IKConfig(restarts=4))
         chain = assemble_chain(tables, modules)
         prm = IKParams(eps_p=params.eps_p, eps_n=params.eps_n)
         res = solve(chain, target_pos[None], target_dir[None], key, Grid(occupancy), config, prm)
-        # a target inside (or on the boundary of) an occupied cell is unreachable
-        inside = _grid_collides(target_pos[None], jnp.full((1,), 1e-6), Grid(occupancy))
-        return res.reached[0] & ~inside
+        return res.reached[0] & ~_target_blocked(target_pos, occupancy)
 
     return reach_fn
 
@@ -124,9 +127,6 @@ def make_reach_batch_fn(tables: ModuleTables, config: IKConfig = IKConfig(restar
         prm = IKParams(eps_p=params.eps_p, eps_n=params.eps_n)
         grid = Grid(occupancy)
         res = solve(chains, target_pos, target_dir, keys, grid, config, prm)
-        inside = jax.vmap(lambda p, o: _grid_collides(p[None], jnp.full((1,), 1e-6), Grid(o)))(
-            target_pos, occupancy
-        )
-        return res.reached & ~inside
+        return res.reached & ~jax.vmap(_target_blocked)(target_pos, occupancy)
 
     return reach_batch_fn
