@@ -117,6 +117,7 @@ class _SoAChain(NamedTuple):
     mid: tuple  # [S] mid-range [rad]
     lower: tuple
     upper: tuple
+    span: tuple  # upper - lower [rad]
     active: tuple  # [S] float 0/1
     tool_rot: tuple  # 3 columns
     tool_pos: tuple
@@ -128,23 +129,83 @@ class _Targets(NamedTuple):
     n: tuple  # 3 arrays [B], unit
 
 
-def _soa_chain(chain: Chain) -> _SoAChain:
+_SLOT_ROWS = 17  # rot (9, column-major), pos (3), lower, upper, mid, span, active
+_TOOL_ROWS = 13  # tool rot (9), tool pos (3), null_scale
+
+
+def _pack_chain(chain: Chain) -> jax.Array:
+    """Every number the kernel reads from `chain`, as rows of one array [F, *lane] float32
+    (F = 17 S + 13; lane () for a shared chain, [B] per target); `_unpack_chain` names them.
+
+    The solver's loops slice this array inside their bodies, so the slices fuse into the DLS
+    kernel: slicing the chain into ~260 scalars outside the loops made ~250 one-slice kernels
+    (seconds of XLA compile time, and a thunk each per call)."""
     f = jnp.float32
-    S = chain.num_slots
-    rot = tuple(
-        tuple(tuple(chain.rot[..., k, i, j].astype(f) for i in range(3)) for j in range(3))
-        for k in range(S)
+    lo, hi = chain.lower.astype(f), chain.upper.astype(f)
+    active = chain.active.astype(f)
+    slot = jnp.concatenate(
+        [
+            jnp.swapaxes(chain.rot.astype(f), -1, -2).reshape(*lo.shape, 9),
+            chain.pos.astype(f),
+            lo[..., None],
+            hi[..., None],
+            (0.5 * (lo + hi))[..., None],
+            (hi - lo)[..., None],
+            active[..., None],
+        ],
+        axis=-1,
+    )  # [..., S, 17]
+    null_scale = jnp.clip((jnp.sum(active, axis=-1) - 6.0) / 6.0, 0.0, 1.0)
+    tool = jnp.concatenate(
+        [
+            jnp.swapaxes(chain.tool_rot.astype(f), -1, -2).reshape(*lo.shape[:-1], 9),
+            chain.tool_pos.astype(f),
+            null_scale[..., None],
+        ],
+        axis=-1,
     )
-    pos = tuple(tuple(chain.pos[..., k, i].astype(f) for i in range(3)) for k in range(S))
-    lower = tuple(chain.lower[..., k].astype(f) for k in range(S))
-    upper = tuple(chain.upper[..., k].astype(f) for k in range(S))
-    mid = tuple(0.5 * (lo + hi) for lo, hi in zip(lower, upper, strict=True))
-    active = tuple(chain.active[..., k].astype(f) for k in range(S))
-    tool_rot = tuple(tuple(chain.tool_rot[..., i, j].astype(f) for i in range(3)) for j in range(3))
-    tool_pos = tuple(chain.tool_pos[..., i].astype(f) for i in range(3))
-    n_active = jnp.sum(chain.active.astype(f), axis=-1)
-    null_scale = jnp.clip((n_active - 6.0) / 6.0, 0.0, 1.0)
-    return _SoAChain(rot, pos, mid, lower, upper, active, tool_rot, tool_pos, null_scale)
+    flat = jnp.concatenate([slot.reshape(*lo.shape[:-1], -1), tool], axis=-1)
+    return jnp.moveaxis(flat, -1, 0)
+
+
+def _unpack_chain(P: jax.Array, S: int) -> _SoAChain:
+    """The _SoAChain view of `_pack_chain`'s rows (static slices; call it inside a loop body)."""
+
+    def block(b):  # 9 rotation rows, 3 position rows from row b
+        rot = tuple(tuple(P[b + 3 * j + i] for i in range(3)) for j in range(3))
+        return rot, tuple(P[b + 9 + i] for i in range(3))
+
+    slots = [block(_SLOT_ROWS * k) for k in range(S)]
+
+    def field(i):
+        return tuple(P[_SLOT_ROWS * k + i] for k in range(S))
+
+    tool_rot, tool_pos = block(_SLOT_ROWS * S)
+    return _SoAChain(
+        rot=tuple(r for r, _ in slots),
+        pos=tuple(p for _, p in slots),
+        lower=field(12),
+        upper=field(13),
+        mid=field(14),
+        span=field(15),
+        active=field(16),
+        tool_rot=tool_rot,
+        tool_pos=tool_pos,
+        null_scale=P[_SLOT_ROWS * S + 12],
+    )
+
+
+def _soa_chain(chain: Chain) -> _SoAChain:
+    return _unpack_chain(_pack_chain(chain), chain.num_slots)
+
+
+def _pack_targets(target_pos: jax.Array, target_dir: jax.Array) -> jax.Array:
+    """[6, B]: target position rows [m], then unit direction rows."""
+    return jnp.concatenate([target_pos.T, target_dir.T], axis=0)
+
+
+def _unpack_targets(T: jax.Array) -> _Targets:
+    return _Targets(tuple(T[i] for i in range(3)), tuple(T[3 + i] for i in range(3)))
 
 
 def _mv(R, v):
@@ -242,7 +303,7 @@ def dls_step(q: tuple, c: _SoAChain, t: _Targets, prm: IKParams) -> tuple:
         z = tuple(a * c.active[k] for a in axes[k])
         jv = _cross(z, _sub(p_tool, origins[k]))
         cols.append((*jv, _dot(tx, z) * wd, _dot(ty, z) * wd))
-        z0.append(gain * c.active[k] * (c.mid[k] - q[k]))
+        z0.append(gain * (c.active[k] * (c.mid[k] - q[k])))
     A = [[None] * 5 for _ in range(5)]
     for i in range(5):
         for j in range(i + 1):
@@ -299,7 +360,7 @@ def _kronecker_alpha(k: int) -> float:
 
 
 def _seed(u: jax.Array, c: _SoAChain, k: int) -> jax.Array:
-    return c.lower[k] + (c.upper[k] - c.lower[k]) * u
+    return c.lower[k] + c.span[k] * u
 
 
 # ----------------------------------------------------------------------------------------------
@@ -425,10 +486,9 @@ def solve(
     S = chain.num_slots
     R = config.restarts
     per_target = chain.lower.ndim == 2
-    c = _soa_chain(chain)
-    t = _Targets(
-        tuple(target_pos[:, i] for i in range(3)), tuple(target_dir[:, i] for i in range(3))
-    )
+    # the loop bodies unpack P, T and u0 themselves (see _pack_chain)
+    P = _pack_chain(chain)
+    T = _pack_targets(target_pos, target_dir)
 
     key = jnp.asarray(key)
     typed = jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)
@@ -437,27 +497,38 @@ def solve(
         u0 = jnp.moveaxis(u0[..., 0], 0, -1)  # [S, R, B]
     else:
         u0 = jax.random.uniform(key, (S, R, B), jnp.float32)
-    u0 = tuple(u0[k] for k in range(S))
-    q = tuple(_seed(u0[k], c, k) for k in range(S))
+    c, t = _unpack_chain(P, S), _unpack_targets(T)
     if S == 0:  # a fixed tool: only the check
-        pe2, dir_err, within = (jnp.broadcast_to(x, (R, B)) for x in _soa_errors(q, c, t))
+        pe2, dir_err, within = (jnp.broadcast_to(x, (R, B)) for x in _soa_errors((), c, t))
+        q_lanes = jnp.zeros((R, B, 0), jnp.float32)
     else:
+        # q is carried as one [S, R, B] array: a loop body of a few thunks runs sequentially
+        # (XLA:CPU's thunk executor otherwise schedules the 15 per-slot copies of a tuple
+        # carry as a task graph, ~10 us per DLS iteration)
+        Q = jnp.stack(fused_outputs(*(_seed(u0[k], c, k) for k in range(S))))
         # Rounds of `every` fused DLS steps, each followed by one fused check + re-seed kernel
         # (a no-op in the last round) that also returns the errors of the final q.
         every = config.reseed_every if config.reseed_every > 0 else config.iterations
         rounds = -(-config.iterations // every)  # iterations rounded up to whole rounds
 
+        def dls_body(i, Q):
+            q = tuple(Q[k] for k in range(S))
+            return jnp.stack(dls_step(q, _unpack_chain(P, S), _unpack_targets(T), params))
+
         def round_body(rnd, carry):
-            q = jax.lax.fori_loop(0, every, lambda i, q: dls_step(q, c, t, params), carry[:S])
+            Q = jax.lax.fori_loop(0, every, dls_body, carry[0])
             rnd = rnd + 1
-            return _reseed(q, c, t, params, u0, rnd.astype(jnp.float32), rnd == rounds)
+            c, t = _unpack_chain(P, S), _unpack_targets(T)
+            q = tuple(Q[k] for k in range(S))
+            u = tuple(u0[k] for k in range(S))
+            out = _reseed(q, c, t, params, u, rnd.astype(jnp.float32), rnd == rounds)
+            return (jnp.stack(out[:S]), *out[S:])
 
         zeros = jnp.zeros((R, B), jnp.float32)
-        out = jax.lax.fori_loop(0, rounds, round_body, (*q, zeros, zeros, zeros))
-        q, (pe2, dir_err, within) = out[:S], out[S:]
+        Q, pe2, dir_err, within = jax.lax.fori_loop(0, rounds, round_body, (Q, zeros, zeros, zeros))
+        q_lanes = jnp.moveaxis(Q, 0, -1)  # [R, B, S]
         within = within > 0.5
     pos_err = jnp.sqrt(pe2)
-    q_lanes = jnp.stack(q, axis=-1) if S > 0 else jnp.zeros((R, B, 0), jnp.float32)
     chain_axis = 0 if per_target else None
     err = jnp.maximum(pos_err / params.eps_p, dir_err / params.eps_n)
     C = config.collision_candidates

@@ -18,6 +18,8 @@ Pitfalls designed out:
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -131,9 +133,14 @@ def _descend(nodes: jax.Array, capacity: int, values: jax.Array, total: jax.Arra
     later write depends on makes XLA:CPU copy the whole tree before the next priority update
     (and XLA forwards a loop-invariant value to the loop's input, hence the recomputation)."""
     n = capacity
+    as_f32 = functools.partial(jax.lax.bitcast_convert_type, new_dtype=jnp.float32)
+    as_i32 = functools.partial(jax.lax.bitcast_convert_type, new_dtype=jnp.int32)
 
     def level(i, carry):
-        node, v, s, tot = carry
+        # the carry is one [4, B] float32 array (node bits, v, s, tot): a loop body of a few
+        # kernels runs sequentially on XLA:CPU; ~10 (a copy per carried array) ran as a task
+        # graph, ~5x slower per level
+        node, v, s, tot = as_i32(carry[0]), carry[1], carry[2], carry[3]
         internal = node < n - 1
         left = jnp.where(internal, 2 * node + 1, node)
         right = jnp.where(internal, 2 * node + 2, node)
@@ -146,12 +153,12 @@ def _descend(nodes: jax.Array, capacity: int, values: jax.Array, total: jax.Arra
         v = jnp.where(internal, jnp.clip(v, 0.0, child_sum), v)
         node = jnp.where(internal, jnp.where(go_right, right, left), node)
         s = jnp.where(internal, child_sum, s)
-        return node, v, s, tot
+        return jnp.stack([as_f32(node), v, s, tot])
 
     start = jnp.broadcast_to(nodes[0] if total is None else total, values.shape)
-    carry = (jnp.zeros(values.shape, jnp.int32), values, start, start)
-    node, _, p, tot = jax.lax.fori_loop(0, depth(n), level, carry)
-    return node, p, tot[0]
+    carry = jnp.stack([as_f32(jnp.zeros(values.shape, jnp.int32)), values, start, start])
+    out = jax.lax.fori_loop(0, depth(n), level, carry)
+    return as_i32(out[0]), out[2], out[3, 0]
 
 
 def sample_with_total(

@@ -145,7 +145,7 @@ ik.solve(chb, jnp.ones((B, 3)) * 0.3, jnp.ones((B, 3)), jax.random.key(0), confi
 
 @pytest.mark.skipif(jax.default_backend() != "cpu", reason="XLA:CPU code generation")
 def test_per_lane_chain_iteration_is_vectorized(tmp_path):
-    """With a chain per lane the fused DLS loop reads ~260 arrays; without the LLVM option in
+    """With a chain per lane the fused DLS loop reads ~260 per-lane values; without the LLVM option in
     _fastmath.XLA_LLVM_OPTIONS the vectorizer gave up on it (0 vector ops, 4x slower)."""
     import os
     import subprocess
