@@ -12,7 +12,7 @@ from scipy import stats
 
 from modarm_jax import sumtree
 
-CAPS = (5, 12)  # non-powers of two (capacity 1 is tested separately)
+CAPS = (5, 40)  # one and two levels above the leaves, partly filled blocks (1: tested separately)
 BATCH = 4  # one batch size everywhere, so each capacity compiles once
 
 
@@ -29,18 +29,27 @@ def jitted():
 
 
 def check_tree(state: sumtree.SumTreeState) -> None:
-    """Every internal node is exactly fl32(left + right)."""
+    """Every internal node is exactly the float32 left-to-right sum of its children, and the
+    padding after each level is 0."""
     nodes = np.asarray(state.nodes)
-    n = state.capacity
-    for i in range(n - 1):
-        assert nodes[i] == np.float32(nodes[2 * i + 1] + nodes[2 * i + 2]), i
+    sizes, offsets = sumtree.layout(state.capacity)
+    k = sumtree.ARITY
+    assert nodes.shape == (offsets[-1] + 1,)
+    for lvl in range(1, len(sizes)):
+        child = nodes[offsets[lvl - 1] : offsets[lvl]]
+        assert np.all(child[sizes[lvl - 1] :] == 0), "padding written"
+        for i in range(sizes[lvl]):
+            acc = np.float32(0)
+            for x in child[k * i : k * i + k]:
+                acc = np.float32(acc + x)
+            assert nodes[offsets[lvl] + i] == acc, (lvl, i)
     assert np.all(nodes >= 0)
 
 
 ops = st.lists(
     st.tuples(
         st.booleans(),  # True: add, False: update
-        st.lists(st.integers(0, 11), min_size=BATCH, max_size=BATCH),
+        st.lists(st.integers(0, 39), min_size=BATCH, max_size=BATCH),
         st.lists(
             st.one_of(st.just(0.0), st.floats(0.125, 1024.0, width=32)),
             min_size=BATCH,
@@ -90,7 +99,7 @@ def test_batched_update_equals_sequential_with_duplicates(jitted):
     check_tree(batched)
 
 
-@pytest.mark.parametrize("cap", [12])
+@pytest.mark.parametrize("cap", [40])
 def test_sampled_frequencies_match_priorities(jitted, cap):
     rng = np.random.default_rng(0)
     prio = rng.uniform(0.5, 3.0, cap).astype(np.float32).astype(np.float64)
@@ -110,7 +119,7 @@ def test_sampled_frequencies_match_priorities(jitted, cap):
 
 def test_zero_priority_slots_never_sampled_after_large_values(jitted):
     """Big values set then cleared must not leave drift that lets empty slots be drawn."""
-    cap = 12
+    cap = 40
     state = sumtree.init(cap)
     for _ in range(3):
         state, _ = jitted["add"](state, jnp.array([1e8, 3e7, 1.5e8, 7e6]))
@@ -123,8 +132,8 @@ def test_zero_priority_slots_never_sampled_after_large_values(jitted):
     assert set(np.asarray(idx).ravel().tolist()) == {4, 9}
     assert np.all(np.asarray(p) > 0)
     # the boundary value u * total == total must also land on a non-empty leaf
-    node, _, _ = sumtree._descend(state.nodes, cap, jnp.array([0.0, 4e-6, 1.0]))
-    assert set((np.asarray(node) - (cap - 1)).tolist()) <= {4, 9}
+    slot, _, _ = sumtree._descend(state.nodes, cap, jnp.array([0.0, 4e-6, 1.0]))
+    assert set(np.asarray(slot).tolist()) <= {4, 9}
 
 
 def test_zero_total_and_tiny_trees(jitted):
