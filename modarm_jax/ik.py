@@ -422,23 +422,76 @@ def _grid_collides(centres: jax.Array, radius: jax.Array, grid: Grid) -> jax.Arr
     return jax.lax.fori_loop(0, (count + ch - 1) // ch, one_pass, jnp.bool_(False))
 
 
-def _lane_collision_free(
-    chain: Chain, q: jax.Array, boxes: Boxes | Grid | None, floor: bool = True
+def _free_given_centres(
+    centres: jax.Array,
+    radius: jax.Array,
+    slot: jax.Array,
+    boxes: Boxes | Grid | None,
+    floor: bool,
 ) -> jax.Array:
-    """No sphere inside an obstacle (active box or occupied grid cell) and, with `floor`, no
-    sphere moved by a joint (frame >= 1) with its centre below z = 0 (the base and what is
-    fixed to it stand on the floor)."""
-    centres = kinematics.sphere_centres(chain, q)
+    """No sphere (centres [P,3] [m], radius [P], frame slot [P]) inside an obstacle (active
+    box or occupied grid cell) and, with `floor`, no sphere moved by a joint (frame >= 1) with
+    its centre below z = 0 (the base and what is fixed to it stand on the floor)."""
     if boxes is None:
         free = jnp.bool_(True)
     elif isinstance(boxes, Grid):
-        free = ~_grid_collides(centres, chain.sphere_radius, boxes)
+        free = ~_grid_collides(centres, radius, boxes)
     else:
-        free = ~_collides(centres, chain.sphere_radius, boxes)
+        free = ~_collides(centres, radius, boxes)
     if floor:
-        moving = (chain.sphere_slot > 0) & (chain.sphere_radius > 0)
+        moving = (slot > 0) & (radius > 0)
         free = free & ~jnp.any(moving & (centres[:, 2] < 0.0))
     return free
+
+
+def _lane_collision_free(
+    chain: Chain, q: jax.Array, boxes: Boxes | Grid | None, floor: bool = True
+) -> jax.Array:
+    """`_free_given_centres` for one chain at q [S] (the readable kinematics)."""
+    centres = kinematics.sphere_centres(chain, q)
+    return _free_given_centres(centres, chain.sphere_radius, chain.sphere_slot, boxes, floor)
+
+
+def _lanes_sphere_centres(chain: Chain, P: jax.Array, q_lanes: jax.Array) -> jax.Array:
+    """Collision sphere centres [C, B, P, 3] [m] for joint values q_lanes [C, B, S] of the
+    packed chain P (shared, or one per target b). The frames F_0 (identity) .. F_S of all
+    lanes come from a scan over the slots (one small kernel per slot step; inactive slots at
+    q = 0, as kinematics.frames), then one gather per sphere: the readable vmapped kinematics
+    made ~90 kernels of per-slot slices and 3x3 dots, each costing compile time."""
+    C, B, S = q_lanes.shape
+    lane = P.shape[1:]
+    slots = P[: _SLOT_ROWS * S].reshape(S, _SLOT_ROWS, *lane)
+
+    def step(F, xs):
+        row, qk = xs
+        R = (tuple(F[0:3]), tuple(F[3:6]), tuple(F[6:9]))
+        RJ = _mm(R, tuple(tuple(row[3 * j + i] for i in range(3)) for j in range(3)))
+        pJ = _add(tuple(F[9:12]), _mv(R, tuple(row[9 + i] for i in range(3))))
+        s, co = sincos(jnp.where(row[16] > 0, qk, 0.0))
+        x, y, z = RJ
+        cols = (
+            tuple(co * a + s * b for a, b in zip(x, y, strict=True)),
+            tuple(co * b - s * a for a, b in zip(x, y, strict=True)),
+            z,
+        )
+        F = jnp.stack([jnp.broadcast_to(v, (C, B)) for v in (*cols[0], *cols[1], *cols[2], *pJ)])
+        return F, F
+
+    eye = jnp.asarray([1, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0], jnp.float32)
+    F0 = jnp.broadcast_to(eye[:, None, None], (12, C, B))
+    _, Fs = jax.lax.scan(step, F0, (slots, jnp.moveaxis(q_lanes, -1, 0)))
+    Fr = jnp.moveaxis(jnp.concatenate([F0[None], Fs]), (0, 1), (2, 3))  # [C, B, S+1, 12]
+    slot = jnp.broadcast_to(chain.sphere_slot, (B, chain.sphere_slot.shape[-1]))
+    G = jnp.take_along_axis(Fr, slot[None, :, :, None], axis=2)  # [C, B, P, 12]
+    sp = jnp.broadcast_to(chain.sphere_pos, (B, *chain.sphere_pos.shape[-2:]))[None]
+    return jnp.stack(
+        [
+            G[..., i] * sp[..., 0] + G[..., 3 + i] * sp[..., 1] + G[..., 6 + i] * sp[..., 2]
+            + G[..., 9 + i]
+            for i in range(3)
+        ],
+        axis=-1,
+    )  # fmt: skip
 
 
 def _as_f32_chain(chain: Chain) -> Chain:
@@ -558,12 +611,14 @@ def solve(
         else:
             box_axis = None if boxes.mask.ndim == 1 else 0
 
-        def lane_free(ch, qq, bx):
-            return _lane_collision_free(ch, qq, bx, config.floor)
+        centres = _lanes_sphere_centres(chain, P, q_lanes)  # [R, B, P, 3]
 
-        f = jax.vmap(lane_free, in_axes=(chain_axis, 0, box_axis))  # over targets
-        f = jax.vmap(f, in_axes=(None, 0, None))  # over restarts
-        free = f(chain, q_lanes, boxes)
+        def lane_free(ct, rad, slot, bx):
+            return _free_given_centres(ct, rad, slot, bx, config.floor)
+
+        f = jax.vmap(lane_free, in_axes=(0, chain_axis, chain_axis, box_axis))  # over targets
+        f = jax.vmap(f, in_axes=(0, None, None, None))  # over restarts
+        free = f(centres, chain.sphere_radius, chain.sphere_slot, boxes)
     ok = (pos_err <= params.eps_p) & (dir_err <= params.eps_n) & within & free
     score = jnp.where(ok, -1.0, err + jnp.where(within & free, 0.0, 1e6))
     best = jnp.argmin(score, axis=0)  # [B]
