@@ -12,6 +12,7 @@ import dataclasses
 import itertools
 import sys
 import time
+import weakref
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import NamedTuple
@@ -419,10 +420,46 @@ class _Scorer:
     cache: dict = dataclasses.field(default_factory=dict)
     calls: int = 0
     bar: object = None
+    keys: np.ndarray | None = None  # fold_in(key, i) for the current block of 64 calls
+
+    def next_key(self) -> np.ndarray:
+        """fold_in(key, calls) (raw uint32 key data), derived 64 at a time in one jitted call:
+        an eager fold_in per scorer call cost ~1 ms of dispatch."""
+        i = self.calls % _KEY_BLOCK
+        if i == 0:
+            self.keys = np.asarray(_fold_in_block(self.key, self.calls))
+        self.calls += 1
+        assert self.keys is not None
+        return self.keys[i]
 
     @property
     def remaining(self) -> int:
         return self.budget - len(self.cache)
+
+
+_KEY_BLOCK = 64
+_TABLES: dict[int, tuple[weakref.ref, ModuleTables]] = {}
+
+
+def _library_tables(library: Library) -> ModuleTables:
+    """module_tables(library), kept per Library object (~6 ms per search otherwise)."""
+    hit = _TABLES.get(id(library))
+    if hit is not None and hit[0]() is library:
+        return hit[1]
+    for k in [k for k, (ref, _) in _TABLES.items() if ref() is None]:
+        del _TABLES[k]
+    tables = module_tables(library)
+    _TABLES[id(library)] = (weakref.ref(library), tables)
+    return tables
+
+
+@jax.jit
+def _fold_in_block(key: jax.Array, start: jax.Array) -> jax.Array:
+    """key data of fold_in(key, start + i) for i < _KEY_BLOCK (raw [_KEY_BLOCK, 2] uint32)."""
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(start + jnp.arange(_KEY_BLOCK))
+    if jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key):
+        keys = jax.random.key_data(keys)
+    return keys
 
 
 def _score(sc: _Scorer, designs: Iterable[tuple[str, ...]]) -> int:
@@ -441,10 +478,9 @@ def _score_batch(sc: _Scorer, names: list[tuple[str, ...]]) -> None:
     for i, d in enumerate(names):
         idx[i, : len(d)] = [sc.index[x] for x in d]
     idx[n:] = idx[0]
-    key = jax.random.fold_in(sc.key, sc.calls)
-    sc.calls += 1
+    key = sc.next_key()
     res = reach_designs(
-        sc.tables, jnp.asarray(idx), sc.pos, sc.dirs, sc.boxes, key,
+        sc.tables, idx, sc.pos, sc.dirs, sc.boxes, key,
         config=sc.config, params=sc.params, w_j=sc.w_j, w_m=sc.w_m,
     )  # fmt: skip
     out = jax.device_get((res.reached, res.pos_err, res.dir_err, res.score))
@@ -698,7 +734,7 @@ def beam_search(
         for i, (d, _) in enumerate(beam):
             part[i, : len(d)] = d
         part[len(beam) :] = part[0]
-        q = np.asarray(q_fn(jnp.asarray(part), feats), dtype=np.float64)
+        q = np.asarray(q_fn(part, feats), dtype=np.float64)
         if q.shape != (beam_width, M):
             raise ModarmError(
                 f"beam_search: q_fn returned shape {q.shape}, expected {(beam_width, M)}"
@@ -1030,7 +1066,7 @@ def search(
     if np.ptp(eps_p) > 0 or np.ptp(eps_n) > 0:
         notes.append("tasks have different tolerances: the search scorer uses the strictest")
     sc = _Scorer(
-        tables=module_tables(library),
+        tables=_library_tables(library),
         index={n: i for i, n in enumerate(library.names)},
         pos=jnp.asarray(ptasks.position, jnp.float32),
         dirs=jnp.asarray(ptasks.direction, jnp.float32),

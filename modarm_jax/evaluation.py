@@ -6,6 +6,7 @@ direction tolerances inside the joint limits without touching an obstacle, else 
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 from collections.abc import Sequence
 
@@ -83,6 +84,26 @@ def _bucket(n: int, chunk: int) -> int:
     return min(chunk, max(64, 1 << int(np.ceil(np.log2(max(n, 1))))))
 
 
+_CHAINS: collections.OrderedDict = collections.OrderedDict()  # LRU of compiled chains
+_CHAINS_MAX = 256
+
+
+def _compiled_chain(design: Design, num_slots: int) -> Chain:
+    """compile_chain(design, num_slots), remembered for the last _CHAINS_MAX designs (the
+    same module objects): compiling from MJCF costs ~8 ms per design, and a search's final
+    check often meets designs already checked."""
+    key = (tuple(map(id, design.modules)), num_slots)
+    hit = _CHAINS.get(key)
+    if hit is not None and all(a is b for a, b in zip(hit[0], design.modules, strict=True)):
+        _CHAINS.move_to_end(key)
+        return hit[1]
+    chain = compile_chain(design, num_slots=num_slots)
+    _CHAINS[key] = (design.modules, chain)  # holding the modules keeps their ids unique
+    if len(_CHAINS) > _CHAINS_MAX:
+        _CHAINS.popitem(last=False)
+    return chain
+
+
 def evaluate(
     library: Library,
     designs,
@@ -111,7 +132,7 @@ def evaluate(
         small = max(d.num_joints for d in ds) <= SMALL_SLOTS
         num_slots = SMALL_SLOTS if small else NUM_SLOTS
     if chains is None:
-        chains = [compile_chain(d, num_slots=num_slots) for d in ds]
+        chains = [_compiled_chain(d, num_slots) for d in ds]
         if not fixed_shapes:
             chains = trim_spheres(chains)
     key = jax.random.PRNGKey(0) if key is None else key
