@@ -115,3 +115,18 @@ def test_floor_counts_as_an_obstacle(library):
                   num_slots=SLOTS)  # fmt: skip
     assert ev.reached[0, 0]
     assert not ev.reached[0, 1] and not ev.collision_free[0, 1]
+
+
+def test_chain_cache_is_per_module_object(library):
+    """The final check's chain cache answers only for the same module objects: a library
+    loaded again (same names, new objects) gets its own, equal, chain."""
+    from modarm_jax import evaluation
+    from modarm_jax.library import load_library
+
+    a = evaluation._compiled_chain(library.design(SHORT), SLOTS)
+    assert evaluation._compiled_chain(library.design(SHORT), SLOTS) is a
+    again = load_library(library.path)
+    b = evaluation._compiled_chain(again.design(SHORT), SLOTS)
+    assert b is not a
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

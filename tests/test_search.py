@@ -319,3 +319,18 @@ def test_lighter_neighbours_are_lighter_fitting_one_step_changes(tiny_library):
         assert len(c) == len(d) - 1 or sum(a != b for a, b in zip(c, d, strict=True)) == 1
     for p in range(1, len(d) - 1):  # every single deletion of a middle module is offered
         assert (*d[:p], *d[p + 1 :]) in nb
+
+
+def test_scorer_keys_equal_eager_fold_in():
+    """The scorer derives its per-call keys 64 at a time; they are fold_in(key, call)."""
+    import jax
+
+    from modarm_jax import design_search as ds
+
+    for key in (jax.random.PRNGKey(3), jax.random.key(3)):
+        block = np.asarray(ds._fold_in_block(key, 64))
+        for i in (0, 5, 63):
+            want = jax.random.fold_in(key, 64 + i)
+            if jax.dtypes.issubdtype(want.dtype, jax.dtypes.prng_key):
+                want = jax.random.key_data(want)
+            np.testing.assert_array_equal(block[i], np.asarray(want))
