@@ -179,13 +179,15 @@ def fused_outputs(*xs: jax.Array) -> tuple[jax.Array, ...]:
     Broadcasting every x to a dummy leading axis of size 2 and reducing that axis with ``max``
     (an exact identity: max(x, x) = x) makes all of them roots of a single multi-output reduce
     fusion into which the whole iteration is fused; on the reference CPU this alone gave ~8x.
-    All xs must share one shape (dtypes may differ: floats, integers).
+    All xs must share one shape (dtypes may differ: floats, integers, bool).
     """
     shape = xs[0].shape
     ops = tuple(jnp.broadcast_to(x, (2,) + shape) for x in xs)
 
     def lowest(dt):
-        return -jnp.inf if jnp.issubdtype(dt, jnp.floating) else jnp.iinfo(dt).min
+        if jnp.issubdtype(dt, jnp.floating):
+            return -jnp.inf
+        return False if dt == jnp.bool_ else jnp.iinfo(dt).min
 
     inits = tuple(jnp.array(lowest(x.dtype), x.dtype) for x in xs)
 

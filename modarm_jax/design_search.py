@@ -422,14 +422,17 @@ class _Scorer:
     bar: object = None
     keys: np.ndarray | None = None  # fold_in(key, i) for the current block of 64 calls
 
-    def next_key(self) -> np.ndarray:
-        """fold_in(key, calls) (raw uint32 key data), derived 64 at a time in one jitted call:
-        an eager fold_in per scorer call cost ~1 ms of dispatch."""
+    def next_key(self) -> jax.Array | np.ndarray:
+        """fold_in(key, calls), derived 64 at a time in one jitted call (an eager fold_in per
+        scorer call cost ~1 ms of dispatch): raw uint32 key data for a raw key, a typed key
+        of the same implementation for a typed one."""
         i = self.calls % _KEY_BLOCK
         if i == 0:
             self.keys = np.asarray(_fold_in_block(self.key, self.calls))
         self.calls += 1
         assert self.keys is not None
+        if jax.dtypes.issubdtype(jnp.asarray(self.key).dtype, jax.dtypes.prng_key):
+            return jax.random.wrap_key_data(self.keys[i], impl=jax.random.key_impl(self.key))
         return self.keys[i]
 
     @property
@@ -722,6 +725,7 @@ def beam_search(
     if beam_width < 1:
         raise ModarmError(f"beam_search: beam_width must be >= 1, got {beam_width}")
     feats = tasks if isinstance(tasks, TaskFeatures) else task_features(tasks)
+    jitted = hasattr(q_fn, "lower")  # a jitted q_fn takes the numpy array as it is
     is_base = np.asarray(tables.is_base)
     is_end = np.asarray(tables.is_end_effector)
     M = is_base.shape[0]
@@ -734,7 +738,7 @@ def beam_search(
         for i, (d, _) in enumerate(beam):
             part[i, : len(d)] = d
         part[len(beam) :] = part[0]
-        q = np.asarray(q_fn(part, feats), dtype=np.float64)
+        q = np.asarray(q_fn(part if jitted else jnp.asarray(part), feats), dtype=np.float64)
         if q.shape != (beam_width, M):
             raise ModarmError(
                 f"beam_search: q_fn returned shape {q.shape}, expected {(beam_width, M)}"

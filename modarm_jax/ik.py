@@ -364,7 +364,7 @@ def _seed(u: jax.Array, c: _SoAChain, k: int) -> jax.Array:
 
 
 # ----------------------------------------------------------------------------------------------
-# Final evaluation (batch-first, readable kinematics) and collision checks.
+# Collision checks and the solver's driver (final pick of the best restart per target).
 
 
 def _collides(centres: jax.Array, radius: jax.Array, boxes: Boxes) -> jax.Array:

@@ -157,7 +157,7 @@ def total_bytes(state: ReplayState) -> int:
 
 
 def bytes_per_transition(state: ReplayState) -> float:
-    """Storage bytes per item plus the tree's share (8 bytes: ~2 float32 nodes per slot)."""
+    """Storage bytes per item plus the tree's share (~4.3 bytes: 1.07 float32 nodes per slot)."""
     return total_bytes(state) / state.capacity
 
 

@@ -44,11 +44,13 @@ __all__ = [
 ]
 
 ARITY = 16  # children per node: 16 float32 = one 64-byte cache line
+MAX_PRIORITY = 1e30  # update clips priorities (inf included) to this
 
 
 @struct.dataclass
 class SumTreeState:
-    """nodes [2 * capacity - 1] float32 (leaf priorities and their subtree sums);
+    """nodes [layout(capacity)[1][-1] + 1] float32 (leaf priorities, then the levels of
+    subtree sums up to the root);
     cursor: next slot written by `add` (int32); size: number of slots written (int32, <= capacity).
     """
 
@@ -127,9 +129,12 @@ def update(state: SumTreeState, indices: jax.Array, priorities: jax.Array) -> Su
     _, offsets = layout(n)
     indices = jnp.asarray(indices, jnp.int32).reshape(-1)
     priorities = jnp.asarray(priorities, jnp.float32).reshape(-1)
-    priorities = jnp.where(priorities > 0, priorities, 0.0)  # also maps NaN to 0
-    keep = _last_write_mask(indices)
+    # NaN and negatives become 0, inf a large finite value (a sum of 1e6 of them stays finite)
+    priorities = jnp.where(priorities > 0, jnp.minimum(priorities, MAX_PRIORITY), 0.0)
+    valid = (indices >= 0) & (indices < n)  # out-of-range slots are ignored
+    keep = _last_write_mask(indices) & valid
     nodes = state.nodes.at[jnp.where(keep, indices, offsets[-1] + 1)].set(priorities, mode="drop")
+    indices = jnp.where(valid, indices, 0)  # (recomputing slot 0's ancestors is harmless)
     offs = jnp.asarray(offsets, jnp.int32)
 
     # levels 1 .. depth in a loop, not unrolled: unrolled, XLA:CPU copied the whole tree twice
@@ -174,7 +179,7 @@ def _descend(nodes: jax.Array, capacity: int, values: jax.Array, total: jax.Arra
     _, offsets = layout(capacity)
     B = values.shape[0]
     node = jnp.zeros((B,), jnp.int32)
-    v = values
+    v = jnp.where(values > 0, values, 0.0)  # NaN and negatives: the first positive slot
     if len(offsets) == 1:  # a single slot: the root is the leaf
         p = nodes[node]
         return node, p, p[0]

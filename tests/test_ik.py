@@ -307,3 +307,24 @@ def test_step_batched_equals_one_by_one(step6):
     for i in range(4):
         one = step(_lanes(q0[i : i + 1]), p[i : i + 1], n[i : i + 1], prm)
         np.testing.assert_allclose(np.stack([x[0, 0] for x in one]), batched[i], atol=1e-5)
+
+
+def test_lane_sphere_centres_match_the_readable_kinematics(library):
+    """The solver's sphere centres (packed chain, scan over the slots, polynomial sin/cos)
+    equal kinematics.sphere_centres for a shared chain and for one chain per target."""
+    from modarm_jax.compiler import compile_chain
+
+    long = ["base_pedestal", "shoulder", "bend_90", "elbow", "link_350", "wrist", "gripper"]
+    short = ["base_flange", "shoulder", "link_100", "gripper"]
+    chains = [
+        ik._as_f32_chain(compile_chain(library.design(n), num_slots=8)) for n in (long, short)
+    ]
+    rng = np.random.default_rng(0)
+    q = jnp.asarray(rng.uniform(-3, 3, (2, 2, 8)), jnp.float32)  # [C, B, S]
+    ref = jax.vmap(jax.vmap(kinematics.sphere_centres, (None, 0)), (None, 0))
+    got = ik._lanes_sphere_centres(chains[0], ik._pack_chain(chains[0]), q)
+    np.testing.assert_allclose(got, ref(chains[0], q), atol=2e-5)
+    both = jax.tree.map(lambda *x: jnp.stack(x), *chains)  # per target
+    got = ik._lanes_sphere_centres(both, ik._pack_chain(both), q)
+    want = jax.vmap(jax.vmap(kinematics.sphere_centres, (0, 0)), (None, 0))(both, q)
+    np.testing.assert_allclose(got, want, atol=2e-5)

@@ -327,10 +327,17 @@ def test_scorer_keys_equal_eager_fold_in():
 
     from modarm_jax import design_search as ds
 
-    for key in (jax.random.PRNGKey(3), jax.random.key(3)):
+    for key in (jax.random.PRNGKey(3), jax.random.key(3), jax.random.key(3, impl="rbg")):
         block = np.asarray(ds._fold_in_block(key, 64))
         for i in (0, 5, 63):
             want = jax.random.fold_in(key, 64 + i)
             if jax.dtypes.issubdtype(want.dtype, jax.dtypes.prng_key):
                 want = jax.random.key_data(want)
             np.testing.assert_array_equal(block[i], np.asarray(want))
+    typed = jax.random.key(3, impl="rbg")  # the scorer hands on a key of the same kind
+    sc = ds._Scorer(*([None] * 7), key=typed, w_j=0.0, w_m=0.0, batch_sizes=(1,), budget=1)
+    k = sc.next_key()
+    assert jax.random.key_impl(k) == jax.random.key_impl(typed)
+    np.testing.assert_array_equal(
+        jax.random.key_data(k), jax.random.key_data(jax.random.fold_in(typed, 0))
+    )

@@ -149,6 +149,14 @@ def test_zero_total_and_tiny_trees(jitted):
     # negative / NaN priorities are stored as 0
     s = jitted["update"](sumtree.init(5), jnp.array([0, 1, 2, 3]), jnp.array([-1.0, jnp.nan, 2, 0]))
     np.testing.assert_array_equal(np.asarray(sumtree.get(s, jnp.arange(5))), [0, 0, 2, 0, 0])
+    # out-of-range slots are ignored (not written into padding or parents), inf is clipped
+    s = jitted["update"](
+        sumtree.init(5), jnp.array([-1, 5, 17, 2]), jnp.array([1.0, 2, 3, jnp.inf])
+    )
+    np.testing.assert_array_equal(
+        np.asarray(sumtree.get(s, jnp.arange(5))), np.float32([0, 0, sumtree.MAX_PRIORITY, 0, 0])
+    )
+    check_tree(s)
 
 
 def test_add_wraps_and_tracks_size(jitted):
