@@ -130,7 +130,7 @@ class _Targets(NamedTuple):
 
 
 _SLOT_ROWS = 17  # rot (9, column-major), pos (3), lower, upper, mid, span, active
-_TOOL_ROWS = 13  # tool rot (9), tool pos (3), null_scale
+# then the tool: rot (9), pos (3), null_scale
 
 
 def _pack_chain(chain: Chain) -> jax.Array:
@@ -232,6 +232,16 @@ def _cross(a, b):
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
+def _spin(RJ: tuple, s: jax.Array, co: jax.Array) -> tuple:
+    """Columns of RJ Rz(q) from RJ's columns and (sin q, cos q): F_k = J_k Rz(q_k)."""
+    x, y, z = RJ
+    return (
+        tuple(co * a + s * b for a, b in zip(x, y, strict=True)),
+        tuple(co * b - s * a for a, b in zip(x, y, strict=True)),
+        z,
+    )
+
+
 def _soa_fk(q, c: _SoAChain):
     """Joint axes z_k, joint origins o_k, tool frame columns and tool position, all SoA."""
     axes, origins = [], []
@@ -241,15 +251,9 @@ def _soa_fk(q, c: _SoAChain):
             RJ, pJ = c.rot[k], c.pos[k]
         else:
             RJ, pJ = _mm(R, c.rot[k]), _add(p, _mv(R, c.pos[k]))
-        s, co = sincos(q[k])
-        x, y, z = RJ
-        R = (
-            tuple(co * a + s * b for a, b in zip(x, y, strict=True)),
-            tuple(co * b - s * a for a, b in zip(x, y, strict=True)),
-            z,
-        )
+        R = _spin(RJ, *sincos(q[k]))
         p = pJ
-        axes.append(z)
+        axes.append(RJ[2])
         origins.append(pJ)
     if R is None:  # zero slots
         return [], [], c.tool_rot, c.tool_pos
@@ -467,13 +471,7 @@ def _lanes_sphere_centres(chain: Chain, P: jax.Array, q_lanes: jax.Array) -> jax
         R = (tuple(F[0:3]), tuple(F[3:6]), tuple(F[6:9]))
         RJ = _mm(R, tuple(tuple(row[3 * j + i] for i in range(3)) for j in range(3)))
         pJ = _add(tuple(F[9:12]), _mv(R, tuple(row[9 + i] for i in range(3))))
-        s, co = sincos(jnp.where(row[16] > 0, qk, 0.0))
-        x, y, z = RJ
-        cols = (
-            tuple(co * a + s * b for a, b in zip(x, y, strict=True)),
-            tuple(co * b - s * a for a, b in zip(x, y, strict=True)),
-            z,
-        )
+        cols = _spin(RJ, *sincos(jnp.where(row[16] > 0, qk, 0.0)))
         F = jnp.stack([jnp.broadcast_to(v, (C, B)) for v in (*cols[0], *cols[1], *cols[2], *pJ)])
         return F, F
 

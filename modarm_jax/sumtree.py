@@ -168,14 +168,12 @@ def add(state: SumTreeState, priorities: jax.Array) -> tuple[SumTreeState, jax.A
     )
 
 
-def _descend(nodes: jax.Array, capacity: int, values: jax.Array, total: jax.Array | None = None):
+def _descend(nodes: jax.Array, capacity: int, values: jax.Array):
     """(slots [B] reached by prefix-sum values [B], their priorities [B], the total); never
-    enters a zero-sum subtree. `total` is accepted for the callers' convenience: the total
-    returned is the root recomputed from its children in the descent's first step (exactly
-    the stored root). Everything the caller needs from the tree comes out of the descent's
+    enters a zero-sum subtree. The total is the root recomputed from its children in the
+    descent's first step (exactly the stored root). Everything the caller needs from the tree comes out of the descent's
     own reads: a separate read of `nodes` that no later write depends on makes XLA:CPU copy
     the whole tree before the next priority update."""
-    del total
     _, offsets = layout(capacity)
     B = values.shape[0]
     node = jnp.zeros((B,), jnp.int32)
@@ -219,7 +217,7 @@ def sample_with_total(
     u = jax.random.uniform(key, (batch_size,), jnp.float32)
     tot = total(state)
     values = (jnp.arange(batch_size, dtype=jnp.float32) + u) / batch_size * tot
-    return _descend(state.nodes, state.capacity, values, tot)
+    return _descend(state.nodes, state.capacity, values)
 
 
 def sample(state: SumTreeState, key: jax.Array, batch_size: int) -> tuple[jax.Array, jax.Array]:
