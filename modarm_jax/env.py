@@ -277,7 +277,7 @@ def make_env(
         only for the envs that just added an end-effector, and the reset only for the envs
         whose episode ended: they are packed into groups of K = min(E, max(4, ceil(E/8)))
         lanes and processed group by group (a loop whose trip count is the number of groups
-        needed), instead of all E every step. (About 1 in 9 steps ends an episode under a
+        needed; a lax.cond when one group holds all E), instead of all E every step. (About 1 in 9 steps ends an episode under a
         random policy, so one group is usually enough.)"""
         E = actions.shape[0]
         K = min(E, max(4, -(-E // 8)))
@@ -299,6 +299,8 @@ def make_env(
                 new = fn(safe)
                 return jax.tree.map(lambda o, v: o.at[tgt].set(v, mode="drop"), out, new)
 
+            if K == E:  # a cond: XLA inlines a loop of at most one trip (it ran every step)
+                return jax.lax.cond(count > 0, lambda o: group(0, o), lambda o: o, out)
             return jax.lax.fori_loop(0, (count + K - 1) // K, group, out)
 
         def reach_group(idx):

@@ -159,3 +159,57 @@ def test_step_batch_equals_vmapped_step(env):
         for a, b in zip(jax.tree.leaves(out1), jax.tree.leaves(out2), strict=True):
             np.testing.assert_array_equal(a, b)
         s1, s2 = out1[1], out2[1]
+
+
+def _hlo_paths_through(hlo: str, marker: str, op: str) -> list[bool]:
+    """For each computation of the compiled HLO text holding an instruction whose metadata
+    names `marker`: whether every call path from ENTRY to it passes an instruction `op`."""
+    import re
+
+    comps: dict[str, list[str]] = {}
+    entry, cur = None, None
+    for line in hlo.splitlines():
+        m = re.match(r"^(ENTRY )?%?([\w.\-]+) \(.*\) -> .* \{$", line)
+        if m:
+            cur = m.group(2)
+            comps[cur] = []
+            entry = cur if m.group(1) else entry
+        elif line.startswith("}"):
+            cur = None
+        elif cur is not None:
+            comps[cur].append(line)
+    callers: dict[str, list[tuple[str, bool]]] = {}
+    for name, lines in comps.items():
+        for line in lines:
+            through = f" {op}(" in line
+            for callee in re.findall(r"%([\w.\-]+)", line.split("metadata=")[0]):
+                if callee in comps and callee != name:
+                    callers.setdefault(callee, []).append((name, through))
+
+    def all_through(c: str, seen: frozenset) -> bool:
+        if c == entry:
+            return False
+        return all(t or (p not in seen and all_through(p, seen | {p})) for p, t in callers[c])
+
+    return [all_through(c, frozenset({c})) for c, ls in comps.items() if any(marker in x for x in ls)]
+
+
+@pytest.mark.parametrize("num_envs", [1, 3])
+def test_step_batch_runs_reach_only_when_an_episode_ends(num_envs):
+    """With one group of envs (E <= 4) the reach test sits in a conditional: XLA inlines a
+    loop of at most one trip, which made a 1-env step run the IK on every step."""
+    table, lengths = toy_module_table()
+    toy = make_toy_reach_fn(table, lengths)
+
+    def reach_fn(key, config, pos, d, occ, params):
+        with jax.named_scope("reach_under_test"):  # a loop, as the IK: never "cheap"
+            x = jax.lax.fori_loop(0, 20, lambda i, x: jnp.sin(x) + pos[0], pos[1])
+            return toy(key, config, pos, d, occ, params) & (x < 10.0)
+
+    e = make_env(table, reach_fn, num_slots=SLOTS)
+    keys = jax.random.split(jax.random.key(0), num_envs)
+    _, state = jax.vmap(e.reset, in_axes=(0, None))(keys, PARAMS)
+    acts = jnp.zeros((num_envs,), jnp.int32)
+    hlo = jax.jit(e.step_batch).lower(keys, state, acts, PARAMS).compile().as_text()
+    found = _hlo_paths_through(hlo, "reach_under_test", "conditional")
+    assert found and all(found)
