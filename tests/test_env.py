@@ -191,7 +191,9 @@ def _hlo_paths_through(hlo: str, marker: str, op: str) -> list[bool]:
             return False
         return all(t or (p not in seen and all_through(p, seen | {p})) for p, t in callers[c])
 
-    return [all_through(c, frozenset({c})) for c, ls in comps.items() if any(marker in x for x in ls)]
+    return [
+        all_through(c, frozenset({c})) for c, ls in comps.items() if any(marker in x for x in ls)
+    ]
 
 
 @pytest.mark.parametrize("num_envs", [1, 3])
