@@ -36,7 +36,14 @@ from modarm_jax.library import Library, load_library
 from modarm_jax.reach import make_reach_fn
 from modarm_jax.tasks import Tasks, load_tasks, sample_tasks, tasks_occupancy
 from modarm_jax.textfmt import format_table
-from modarm_jax.train import HParams, TrainConfig, _jitted, greedy_design, make_train_fns
+from modarm_jax.train import (
+    HParams,
+    TrainConfig,
+    _jitted,
+    compiler_options,
+    greedy_design,
+    make_train_fns,
+)
 from modarm_jax.training import _atomic_write, _to_jsonable
 
 __all__ = [
@@ -529,7 +536,12 @@ def _programs(config: TrainConfig, env: Env) -> _Programs:
     key = (config, env)
     if key not in _PROGRAMS:
         fns = make_train_fns(config, env)
-        run = jax.jit(jax.vmap(fns.run, in_axes=(0, 0, None)), static_argnums=2, donate_argnums=0)
+        run = jax.jit(
+            jax.vmap(fns.run, in_axes=(0, 0, None)),
+            static_argnums=2,
+            donate_argnums=0,
+            compiler_options=compiler_options(),
+        )
         _PROGRAMS[key] = _Programs(fns, run, {})
     return _PROGRAMS[key]
 

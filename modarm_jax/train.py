@@ -39,6 +39,7 @@ __all__ = [
     "epsilon",
     "make_train",
     "make_train_fns",
+    "compiler_options",
     "run_training",
     "summarize",
     "greedy_design",
@@ -275,11 +276,26 @@ def summarize(metrics: dict) -> dict:
     }
 
 
+def compiler_options() -> dict | None:
+    """XLA options for the training programs: on CPU, LLVM at -O1 (the default is -O3). The
+    loop's hundreds of small kernels cost their launch, not their code, so -O1 runs them as
+    fast (0.50-0.53 ms per 1-env iteration either way) and compiles ~25% faster (`paper`:
+    init 2.7-3.2 -> 1.8-2.1 s, loop 11-12 -> 9.4-10.4 s); the training state comes out bitwise
+    the same (metrics' means may differ in the last bit)."""
+    if jax.default_backend() != "cpu":
+        return None
+    return {"xla_backend_optimization_level": 1}
+
+
 @functools.lru_cache(maxsize=8)
 def _jitted(config: TrainConfig, env: Env) -> tuple[Callable, Callable]:
     """Jitted (init, run) per (config, env identity), so repeated drivers reuse compilations."""
     fns = make_train_fns(config, env)
-    return jax.jit(fns.init), jax.jit(fns.run, static_argnums=2, donate_argnums=0)
+    opts = compiler_options()
+    return (
+        jax.jit(fns.init, compiler_options=opts),
+        jax.jit(fns.run, static_argnums=2, donate_argnums=0, compiler_options=opts),
+    )
 
 
 def run_training(
