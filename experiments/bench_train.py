@@ -4,10 +4,11 @@ Measures, on this machine: environment steps/s and gradient updates/s of the jit
 loop for 1, 16 and 256 parallel environments (median of 3 timed calls, each size in its own
 process) (replay capacity 1e6 as in the paper), compile
 time, wall time of the whole paper budget (15,000 environment steps with their IK evaluations,
-including compilation) for the `paper` (1 env) and `paper16` (16 envs) presets, and peak
+including compilation; each run a fresh process, `--repeats` runs per preset, as this VM's
+speed drifts between runs) for the `paper` (1 env) and `paper16` (16 envs) presets, and peak
 resident memory. Writes experiments/results/train_bench.json.
 
-    python experiments/bench_train.py [--quick]
+    python experiments/bench_train.py [--quick] [--repeats 5]
 """
 
 from __future__ import annotations
@@ -66,11 +67,12 @@ def throughput(env, config, hp, iters: int) -> dict:
 
 
 def full_budget(lib, name: str) -> dict:
+    """One cold run of a preset's whole budget (call in a fresh process): run_training from
+    the PRNG key to the last chunk, compilation included (the library is loaded before)."""
     from modarm_jax.train import run_training
 
     config, hp = preset(name)
     env, _ = make_design_env(lib)
-    _jitted.cache_clear()
     t0 = time.perf_counter()
     state, hist = run_training(config, hp, jax.random.PRNGKey(0), env=env, progress=False)
     jax.block_until_ready(state.step)
@@ -80,9 +82,38 @@ def full_budget(lib, name: str) -> dict:
         "num_envs": config.num_envs,
         "env_steps": config.num_iterations * config.num_envs,
         "wall_s_including_compile": wall,
+        "first_chunk_s": config.chunk_size * config.num_envs / hist[0]["steps_per_s"],
         "final_success": hist[-1]["success"],
         "final_episode_reward": hist[-1]["episode_reward"],
     }
+
+
+def _subprocess_row(args: list[str]) -> dict:
+    out = subprocess.run(
+        [sys.executable, __file__, *args], capture_output=True, text=True, check=True
+    ).stdout
+    return json.loads(next(x for x in out.splitlines() if x.startswith("ROW "))[4:])
+
+
+def budget_runs(name: str, repeats: int) -> dict:
+    """`repeats` cold runs of a preset, each in its own process: walls, median and max."""
+    runs = [_subprocess_row(["--budget-only", name]) for _ in range(repeats)]
+    walls = [r["wall_s_including_compile"] for r in runs]
+    out = {
+        k: v for k, v in runs[0].items() if k not in ("wall_s_including_compile", "first_chunk_s")
+    }
+    out.update(
+        runs=repeats,
+        wall_s_including_compile=float(np.median(walls)),
+        wall_s_max=max(walls),
+        wall_s_min=min(walls),
+        wall_s_all=[round(w, 2) for w in walls],
+        first_chunk_s_all=[round(r["first_chunk_s"], 2) for r in runs],
+        same_result_all_runs=all(
+            r["final_episode_reward"] == runs[0]["final_episode_reward"] for r in runs
+        ),
+    )
+    return out
 
 
 def reach_accuracy(lib, n: int = 8192) -> list[dict]:
@@ -138,9 +169,14 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="fewer iterations, no full budget")
     ap.add_argument("--out", default=str(ROOT / "experiments/results/train_bench.json"))
+    ap.add_argument("--repeats", type=int, default=5, help="cold runs per preset budget")
     ap.add_argument("--throughput-only", type=int, default=0, help=argparse.SUPPRESS)
+    ap.add_argument("--budget-only", default="", help=argparse.SUPPRESS)
     args = ap.parse_args()
     lib = load_library(ROOT / "library")
+    if args.budget_only:  # one cold budget run in this (fresh) process; printed as JSON
+        print("ROW " + json.dumps(full_budget(lib, args.budget_only)), flush=True)
+        return
     env, _ = make_design_env(lib)
     base_cfg, hp = preset("paper")
     if args.throughput_only:  # one row, in this (fresh) process; printed as JSON
@@ -153,18 +189,17 @@ def main() -> None:
     for E in (1, 16, 256):
         # each in a fresh process: after the 1- and 16-env runs, the same process measured the
         # 256-env loop ~20% slower (43k vs 53k env steps/s)
-        cmd = [sys.executable, __file__, "--throughput-only", str(E)]
-        out = subprocess.run(
-            cmd + (["--quick"] if args.quick else []), capture_output=True, text=True, check=True
-        ).stdout
-        rows.append(json.loads(next(x for x in out.splitlines() if x.startswith("ROW "))[4:]))
+        rows.append(_subprocess_row(["--throughput-only", str(E)] + (["--quick"] * args.quick)))
         print(rows[-1], flush=True)
-    budgets = [] if args.quick else [full_budget(lib, "paper16"), full_budget(lib, "paper")]
+    budgets = []
+    if not args.quick:
+        budgets = [budget_runs(n, args.repeats) for n in ("paper16", "paper")]
     for b in budgets:
         print(b, flush=True)
     accuracy = [] if args.quick else reach_accuracy(lib)
     out = {
-        "command": "python experiments/bench_train.py" + (" --quick" if args.quick else ""),
+        "command": "python experiments/bench_train.py"
+        + (" --quick" if args.quick else f" --repeats {args.repeats}"),
         "library": "library/ (13 modules)",
         "reach": "batched DLS IK (training.ENV_IK_CONFIG: 4 restarts x 48 iterations), "
         "obstacles from the 8x8x4 grid",
