@@ -140,11 +140,12 @@ def test_compact_transition_roundtrip(env):
     assert int(a) == 3 and not bool(done) and float(r) == 0.0
 
 
-def test_step_batch_equals_vmapped_step(env):
-    """The packed reach evaluation of step_batch gives exactly vmap(step)'s results, also when
-    more envs finish than one group holds (E = 10 -> groups of 4)."""
+@pytest.mark.parametrize("E", [3, 10])
+def test_step_batch_equals_vmapped_step(env, E):
+    """The packed reach evaluation of step_batch gives exactly vmap(step)'s results, with one
+    group (E = 3: a cond) and when more envs finish than one group holds (E = 10 -> groups
+    of 4)."""
     e, _, _, _ = env
-    E = 10
     keys = jax.random.split(jax.random.key(1), E)
     obs, state = jax.vmap(e.reset, in_axes=(0, None))(keys, PARAMS)
     vstep = jax.jit(jax.vmap(e.step, in_axes=(0, 0, 0, None)))
