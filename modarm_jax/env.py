@@ -299,7 +299,10 @@ def make_env(
                 new = fn(safe)
                 return jax.tree.map(lambda o, v: o.at[tgt].set(v, mode="drop"), out, new)
 
-            if K == E:  # a cond: XLA inlines a loop of at most one trip (it ran every step)
+            if K == E:
+                # one group: its inputs do not depend on the loop index, and XLA's loop-
+                # invariant code motion moved them (the whole reach test) in front of the
+                # loop, where they ran on every step even when the loop made no trip
                 return jax.lax.cond(count > 0, lambda o: group(0, o), lambda o: o, out)
             return jax.lax.fori_loop(0, (count + K - 1) // K, group, out)
 
