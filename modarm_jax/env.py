@@ -277,7 +277,7 @@ def make_env(
         only for the envs that just added an end-effector, and the reset only for the envs
         whose episode ended: they are packed into groups of K = min(E, max(4, ceil(E/8)))
         lanes and processed group by group (a loop whose trip count is the number of groups
-        needed; a lax.cond when one group holds all E), instead of all E every step. (About 1 in 9 steps ends an episode under a
+        needed, also under vmap), instead of all E every step. (About 1 in 9 steps ends an episode under a
         random policy, so one group is usually enough.)"""
         E = actions.shape[0]
         K = min(E, max(4, -(-E // 8)))
@@ -296,14 +296,14 @@ def make_env(
                 safe = jnp.minimum(idx, E - 1)
                 use = (i * K + jnp.arange(K)) < count
                 tgt = jnp.where(use, idx, E)  # E: dropped (padding or not needed)
-                new = fn(safe)
+                # in a cond on `use`: with one group (E <= 4) fn's inputs do not depend on the
+                # loop index, and XLA's loop-invariant code motion moved fn (the whole reach
+                # test) in front of the loop, where it ran on every step even when the loop
+                # made no trip. (Under vmap the loop runs while any lane needs a trip.)
+                skip = jax.tree.map(jnp.zeros_like, jax.eval_shape(fn, safe))
+                new = jax.lax.cond(jnp.any(use), fn, lambda _: skip, safe)
                 return jax.tree.map(lambda o, v: o.at[tgt].set(v, mode="drop"), out, new)
 
-            if K == E:
-                # one group: its inputs do not depend on the loop index, and XLA's loop-
-                # invariant code motion moved them (the whole reach test) in front of the
-                # loop, where they ran on every step even when the loop made no trip
-                return jax.lax.cond(count > 0, lambda o: group(0, o), lambda o: o, out)
             return jax.lax.fori_loop(0, (count + K - 1) // K, group, out)
 
         def reach_group(idx):

@@ -199,9 +199,9 @@ def _hlo_paths_through(hlo: str, marker: str, op: str) -> list[bool]:
 
 @pytest.mark.parametrize("num_envs", [1, 3])
 def test_step_batch_runs_reach_only_when_an_episode_ends(num_envs):
-    """With one group of envs (E <= 4) the reach test sits in a conditional: in a loop, XLA
-    hoisted it (its inputs do not depend on the loop index) and a 1-env step ran the IK on
-    every step."""
+    """With one group of envs (E <= 4) the reach test sits in a conditional: in the group
+    loop alone XLA hoisted it (its inputs do not depend on the loop index) and a 1-env step
+    ran the IK on every step."""
     table, lengths = toy_module_table()
     toy = make_toy_reach_fn(table, lengths)
 
