@@ -277,8 +277,8 @@ def make_env(
         only for the envs that just added an end-effector, and the reset only for the envs
         whose episode ended: they are packed into groups of K = min(E, max(4, ceil(E/8)))
         lanes and processed group by group (a loop whose trip count is the number of groups
-        needed, also under vmap), instead of all E every step. (About 1 in 9 steps ends an episode under a
-        random policy, so one group is usually enough.)"""
+        needed, also under vmap), instead of all E every step. (About 1 in 9 steps ends an
+        episode under a random policy, so one group is usually enough.)"""
         E = actions.shape[0]
         K = min(E, max(4, -(-E // 8)))
         kr = jax.vmap(jax.random.split)(keys)
