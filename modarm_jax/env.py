@@ -299,9 +299,11 @@ def make_env(
                 # in a cond on `use`: with one group (E <= 4) fn's inputs do not depend on the
                 # loop index, and XLA's loop-invariant code motion moved fn (the whole reach
                 # test) in front of the loop, where it ran on every step even when the loop
-                # made no trip. (Under vmap the loop runs while any lane needs a trip.)
-                skip = jax.tree.map(jnp.zeros_like, jax.eval_shape(fn, safe))
-                new = jax.lax.cond(jnp.any(use), fn, lambda _: skip, safe)
+                # made no trip. (Under vmap the loop runs while any lane needs a trip.) When
+                # skipped, every target is E (dropped): any values of out's shape will do.
+                new = jax.lax.cond(
+                    jnp.any(use), fn, lambda s: jax.tree.map(lambda o: o[s], out), safe
+                )
                 return jax.tree.map(lambda o, v: o.at[tgt].set(v, mode="drop"), out, new)
 
             return jax.lax.fori_loop(0, (count + K - 1) // K, group, out)
