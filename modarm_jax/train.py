@@ -279,9 +279,8 @@ def summarize(metrics: dict) -> dict:
 def compiler_options() -> dict | None:
     """XLA options for the training programs: on CPU, LLVM at -O1 (the default is -O3). The
     loop's hundreds of small kernels cost their launch, not their code, so -O1 runs them as
-    fast (0.50-0.53 ms per 1-env iteration either way) and compiles ~25% faster (`paper`:
-    init 2.7-3.2 -> 1.8-2.1 s, loop 11-12 -> 9.4-10.4 s); the training state comes out bitwise
-    the same (metrics' means may differ in the last bit)."""
+    fast and compiles them faster (README, "What changed in session 6"); the training state
+    comes out bitwise the same (metrics' means may differ in the last bit)."""
     if jax.default_backend() != "cpu":
         return None
     return {"xla_backend_optimization_level": 1}
