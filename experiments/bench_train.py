@@ -173,6 +173,8 @@ def main() -> None:
     ap.add_argument("--throughput-only", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--budget-only", default="", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.repeats < 1:
+        ap.error(f"--repeats must be >= 1, got {args.repeats}")
     lib = load_library(ROOT / "library")
     if args.budget_only:  # one cold budget run in this (fresh) process; printed as JSON
         print("ROW " + json.dumps(full_budget(lib, args.budget_only)), flush=True)
