@@ -1,4 +1,4 @@
-"""Benchmark of `modarm evaluate` (workspace.reachability): targets/s for 10,000 and 100,000
+"""Benchmark of `modarm evaluate` (reach.workspace_map): targets/s for 10,000 and 100,000
 random targets on this machine, compile time, and memory as the target count grows.
 
 Each target count runs in a fresh child process, so every figure is that run's own: compile
@@ -36,10 +36,9 @@ def peak_rss_mb() -> float:
 
 def one_run(n: int, chunk: int, restarts: int, iterations: int, seed: int) -> dict:
     """Child process: one reachability run of n targets; returns its figures."""
-    from modarm_jax.api import default_library_path
     from modarm_jax.ik import IKConfig
-    from modarm_jax.library import load_design, load_library
-    from modarm_jax.workspace import load_obstacles, reachability
+    from modarm_jax.library import default_library_path, load_design, load_library
+    from modarm_jax.reach import load_obstacles, workspace_map
 
     rss_start = peak_rss_mb()
     lib = load_library(default_library_path())
@@ -49,12 +48,12 @@ def one_run(n: int, chunk: int, restarts: int, iterations: int, seed: int) -> di
                    stage2_iterations=iterations)  # fmt: skip
     # warm-up: compiles the sampler and the one IK program (chunk lanes) of the timed run
     t0 = time.perf_counter()
-    w = reachability(lib, design, min(n, chunk), seed + 1, obstacles, chunk=chunk,
+    w = workspace_map(lib, design, min(n, chunk), seed + 1, obstacles, chunk=chunk,
                      ik_config=cfg, progress=False)  # fmt: skip
     warm_s = time.perf_counter() - t0
     rss_warm = peak_rss_mb()
     t0 = time.perf_counter()
-    r = reachability(lib, design, n, seed, obstacles, chunk=chunk, ik_config=cfg,
+    r = workspace_map(lib, design, n, seed, obstacles, chunk=chunk, ik_config=cfg,
                      progress=False, keep_q=True)  # fmt: skip
     wall = time.perf_counter() - t0
     i = r.info

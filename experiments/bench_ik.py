@@ -19,8 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 from benchutil import cpu_model
 
-from modarm_jax import ik
-from modarm_jax.chain import reference_6dof, serial_chain
+from modarm_jax.ik import solver as ik
+from modarm_jax.kinematics import reference_6dof, serial_chain
 
 EPS_P, EPS_N = 0.01, 0.01
 

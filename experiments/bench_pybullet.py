@@ -24,9 +24,9 @@ import numpy as np
 from benchutil import cpu_model
 
 from modarm_jax import load_library
-from modarm_jax.chain import trim_spheres
-from modarm_jax.compiler import compile_chain, design_mjcf, export_urdf
+from modarm_jax.compiler import compile_chain, design_mjcf, write_urdf
 from modarm_jax.ik import IKConfig, IKParams, solve, solve_two_stage
+from modarm_jax.kinematics import trim_spheres
 
 ROOT = Path(__file__).resolve().parent.parent
 DESIGN = ["base_pedestal", "shoulder", "elbow", "link_350", "elbow", "link_350", "wrist",
@@ -135,7 +135,7 @@ def main() -> None:
     rng = np.random.default_rng(0)
     P, N, Qxyzw = targets(check, max(args.targets, args.batch), rng)
     tmp = Path(tempfile.mkdtemp())
-    urdf = export_urdf(design, tmp / "arm.urdf")
+    urdf = write_urdf(design, tmp / "arm.urdf")
     rows = []
 
     # --- pybullet

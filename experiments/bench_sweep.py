@@ -25,16 +25,15 @@ import numpy as np
 from benchutil import machine
 
 from modarm_jax import load_library
-from modarm_jax import sweep as S
-from modarm_jax.train import _jitted, run_training
-from modarm_jax.training import make_design_env, preset
+from modarm_jax.rl import jitted, make_design_env, preset, run_training
+from modarm_jax.sweep import core as S
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def fresh_programs() -> None:
     """Forget every compiled training program (the next call compiles from scratch)."""
-    _jitted.cache_clear()
+    jitted.cache_clear()
     S._PROGRAMS.clear()
     jax.clear_caches()
 

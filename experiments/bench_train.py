@@ -27,8 +27,7 @@ import numpy as np
 from benchutil import cpu_model
 
 from modarm_jax import load_library
-from modarm_jax.train import _jitted
-from modarm_jax.training import make_design_env, preset
+from modarm_jax.rl import jitted, make_design_env, preset
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -38,7 +37,7 @@ def peak_rss_mb() -> float:
 
 
 def throughput(env, config, hp, iters: int) -> dict:
-    init, run = _jitted(config, env)
+    init, run = jitted(config, env)
     t0 = time.perf_counter()
     state = jax.block_until_ready(init(jax.random.PRNGKey(0), hp))
     # warm-up past learning_starts so that gradient steps are inside the timed window
@@ -69,7 +68,7 @@ def throughput(env, config, hp, iters: int) -> dict:
 def full_budget(lib, name: str) -> dict:
     """One cold run of a preset's whole budget (call in a fresh process): run_training from
     the PRNG key to the last chunk, compilation included (the library is loaded before)."""
-    from modarm_jax.train import run_training
+    from modarm_jax.rl import run_training
 
     config, hp = preset(name)
     env, _ = make_design_env(lib)
@@ -122,11 +121,10 @@ def reach_accuracy(lib, n: int = 8192) -> list[dict]:
     modules with >= 3 joint modules, gripper) x random tasks (the env's distribution)."""
     import jax.numpy as jnp
 
-    from modarm_jax.assembly import module_tables
-    from modarm_jax.env import EnvParams
     from modarm_jax.ik import IKConfig
+    from modarm_jax.kinematics import module_tables
     from modarm_jax.reach import make_reach_batch_fn
-    from modarm_jax.training import ENV_IK_CONFIG
+    from modarm_jax.rl import ENV_IK_CONFIG, EnvParams
 
     tables = module_tables(lib)
     rng = np.random.default_rng(1)
@@ -216,8 +214,8 @@ def main() -> None:
             "jax": jax.__version__,
         },
     }
-    from modarm_jax import replay
-    from modarm_jax.train import make_train_fns
+    from modarm_jax.rl import make_train_fns
+    from modarm_jax.rl import replay as replay
 
     fns = make_train_fns(base_cfg, env)
     st = jax.eval_shape(fns.init, jax.random.PRNGKey(0), hp)

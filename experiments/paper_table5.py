@@ -33,17 +33,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from modarm_jax.api import default_library_path  # noqa: E402
-from modarm_jax.design_search import count_designs, pad_boxes, search  # noqa: E402
-from modarm_jax.library import load_library  # noqa: E402
-from modarm_jax.tasks import (  # noqa: E402
-    BASE_KEEPOUT,
-    CELL,
-    GRID_SHAPE,
-    TASK_SPACE_LO,
-    make_tasks,
-)
-from modarm_jax.training import PRESETS, load_checkpoint, preset, train_design  # noqa: E402
+from modarm_jax.design_search import count_designs, search  # noqa: E402
+from modarm_jax.library import default_library_path, load_library  # noqa: E402
+from modarm_jax.rl import PRESETS, load_checkpoint, preset, train_design  # noqa: E402
+from modarm_jax.tasks import BASE_KEEPOUT, CELL, GRID_SHAPE, TASK_SPACE_LO, make_tasks, pad_boxes  # noqa: E402
 
 PAPER = {  # paper Table 5 (success share, mass [kg], modules, time per group [s])
     "DQN (paper)": {"success": 0.24, "mass": 7.23, "modules": 7.5, "time": 7.807},

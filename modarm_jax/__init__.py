@@ -1,26 +1,26 @@
 """modarm_jax: JAX-accelerated batched search engine for designing modular robot arms."""
 
-from modarm_jax._fastmath import configure_xla as _configure_xla
+from modarm_jax._xla import configure_xla as _configure_xla
 
-_configure_xla()  # before any JAX backend exists: LLVM options for the IK kernel (_fastmath.py)
+_configure_xla()  # before any JAX backend exists: LLVM options for the IK kernel (_xla.py)
 
-
-from modarm_jax.api import (
-    default_library_path,
-    design_chain,
-    export_mjcf,
-    export_urdf,
-    forward_kinematics,
-)
-from modarm_jax.chain import Chain
+from modarm_jax.compiler import design_chain, export_mjcf, export_urdf, forward_kinematics
+from modarm_jax.kinematics import Chain
 from modarm_jax.design_search import GAConfig, SearchResult, beam_search, search
 from modarm_jax.errors import DesignError, LibraryError, ModarmError, TaskError
-from modarm_jax.evaluation import Evaluation, evaluate
+from modarm_jax.reach import Evaluation, evaluate
 from modarm_jax.ik import Boxes, IKConfig, IKParams, IKResult, solve, solve_two_stage
-from modarm_jax.library import Design, Library, Module, load_design, load_library
+from modarm_jax.library import (
+    Design,
+    Library,
+    Module,
+    default_library_path,
+    load_design,
+    load_library,
+)
 from modarm_jax.tasks import Tasks, load_tasks, make_tasks, sample_tasks
-from modarm_jax.train import HParams, TrainConfig, make_train, run_training
-from modarm_jax.training import PRESETS, load_checkpoint, preset, train_design
+from modarm_jax.rl import HParams, TrainConfig, make_train, run_training
+from modarm_jax.rl import PRESETS, load_checkpoint, preset, train_design
 
 __all__ = [
     "Boxes",

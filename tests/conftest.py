@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import pytest
+from helpers import ROOT
 
 # the CLI's persistent compilation cache stays off in tests run in-process (hermetic); a test
 # turns it on in a subprocess
 os.environ.setdefault("MODARM_CACHE_DIR", "")
-
-ROOT = Path(__file__).resolve().parent.parent
 
 
 def pytest_addoption(parser):

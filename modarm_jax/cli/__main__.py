@@ -1,0 +1,5 @@
+"""`python -m modarm_jax.cli` runs the `modarm` command."""
+
+from modarm_jax.cli.app import main
+
+raise SystemExit(main())

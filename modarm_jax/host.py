@@ -1,0 +1,96 @@
+"""Host-side utilities shared by the loaders, the CLI and the run writers: reading a user's
+JSON, atomic file writes, JSON conversion, integer argument checks and text tables."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from modarm_jax.errors import ModarmError
+
+__all__ = ["tree_take", "read_json", "atomic_write", "to_jsonable", "check_int", "format_table"]
+
+
+def read_json(path: str | Path, error: type[ModarmError], prefix: str = "") -> Any:
+    """Parse a user's JSON file; an unreadable file or broken JSON raises `error` naming it."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except OSError as e:
+        raise error(f"{prefix}{path}: cannot read ({e})") from None
+    except json.JSONDecodeError as e:
+        raise error(f"{prefix}{path}: broken JSON ({e})") from None
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write `data` to a temporary file beside `path`, fsync it and rename it over `path`, so
+    that a reader (or a resumed run after a kill) sees the old file or the new one, never half."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def to_jsonable(x: Any, nonfinite_as_none: bool = False) -> Any:
+    """Dataclasses, dicts, tuples, lists, numpy / JAX arrays and numpy scalars as plain JSON
+    values (dict keys as strings); with nonfinite_as_none, inf and NaN floats become None."""
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return {
+            f.name: to_jsonable(getattr(x, f.name), nonfinite_as_none)
+            for f in dataclasses.fields(x)
+        }
+    if isinstance(x, dict):
+        return {str(k): to_jsonable(v, nonfinite_as_none) for k, v in x.items()}
+    if isinstance(x, tuple | list):
+        return [to_jsonable(v, nonfinite_as_none) for v in x]
+    if hasattr(x, "__array__") and not isinstance(x, np.generic):
+        return to_jsonable(np.asarray(x).tolist(), nonfinite_as_none)
+    if isinstance(x, np.generic):
+        x = x.item()
+    if nonfinite_as_none and isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
+
+
+def tree_take(tree, idx):
+    """Every leaf of a pytree indexed by idx on its leading axis (numpy or JAX arrays)."""
+    import jax
+
+    return jax.tree.map(lambda x: x[idx], tree)
+
+
+def check_int(
+    field: str, value, lo: int, hi: int | None = None, error: type[ModarmError] = ModarmError
+) -> int:
+    """`value` as an int when it is an integer (not a bool) in lo..hi, else `error` naming
+    `field` and the value."""
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | np.integer)
+        or value < lo
+        or (hi is not None and value > hi)
+    ):
+        rng = f">= {lo}" if hi is None else f"in {lo}..{hi}"
+        raise error(f"{field}: must be an integer {rng}, got {value!r}")
+    return int(value)
+
+
+def format_table(rows: Sequence[Sequence], sep: str = "  ", md: bool = False) -> str:
+    """Left-aligned columns; the first row is the header, underlined with dashes."""
+    widths = [max(len(str(r[i])) for r in rows) for i in range(len(rows[0]))]
+    lines = []
+    for k, r in enumerate(rows):
+        cells = [str(c).ljust(w) for c, w in zip(r, widths, strict=True)]
+        lines.append(("| " + " | ".join(cells) + " |") if md else sep.join(cells).rstrip())
+        if k == 0:
+            dash = ["-" * w for w in widths]
+            lines.append(("| " + " | ".join(dash) + " |") if md else sep.join(dash))
+    return "\n".join(lines)

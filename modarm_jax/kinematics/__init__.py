@@ -1,0 +1,44 @@
+"""Kinematic chains: padded joint-slot arrays, forward kinematics, per-module tables."""
+
+from modarm_jax.kinematics.chain import (
+    NUM_SLOTS,
+    NUM_SPHERES,
+    Chain,
+    ChainSpec,
+    Joint,
+    axis_to_z_rotation,
+    chain_from_spec,
+    reference_6dof,
+    serial_chain,
+    stack_chains,
+    trim_spheres,
+)
+from modarm_jax.kinematics.forward import fk, frames, jacobian, rot_z, sphere_centres
+from modarm_jax.kinematics.geometry import covering_spheres, homogeneous, rpy_from_matrix
+from modarm_jax.kinematics.tables import ModuleTables, assemble_chain, design_indices, module_tables
+
+__all__ = [
+    "reference_6dof",
+    "NUM_SPHERES",
+    "NUM_SLOTS",
+    "Chain",
+    "ChainSpec",
+    "Joint",
+    "stack_chains",
+    "trim_spheres",
+    "chain_from_spec",
+    "serial_chain",
+    "axis_to_z_rotation",
+    "fk",
+    "frames",
+    "jacobian",
+    "sphere_centres",
+    "rot_z",
+    "covering_spheres",
+    "homogeneous",
+    "rpy_from_matrix",
+    "ModuleTables",
+    "module_tables",
+    "assemble_chain",
+    "design_indices",
+]

@@ -1,0 +1,176 @@
+"""Designs as module-index arrays: per-module tables and a jittable chain assembly.
+
+`module_tables(library)` (host) turns every module into fixed-shape arrays: up to J joints
+(J = library.max_joints_per_module) with the fixed transform before each (joint axes normalised
+to z), the transform after the last joint to the output/tool frame, and covering spheres per
+segment. `assemble_chain(tables, modules)` (jittable, vmappable) builds the padded Chain of a
+design given as Nmax module indices (-1 = empty): module i owns slots i*J .. i*J+J-1, so the
+chain has Nmax*J slots and a batch of designs is one array batch. It equals the compiler's
+template chain (tested), without any host work per design.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from modarm_jax.kinematics.chain import Chain, axis_to_z_rotation
+from modarm_jax.kinematics.geometry import covering_spheres
+from modarm_jax.library import NMAX, Geom, Library
+
+__all__ = ["ModuleTables", "module_tables", "assemble_chain", "design_indices"]
+
+
+@struct.dataclass
+class ModuleTables:
+    """Per-module arrays (M modules, J joints per module, P spheres per module).
+
+    X_rot [M,J,3,3], X_pos [M,J,3]: previous frame (input frame for j = 0) -> joint frame j.
+    active [M,J] bool, lower/upper [M,J] [rad]. out_rot [M,3,3], out_pos [M,3]: frame after the
+    last joint slot -> output (or tool) frame. sphere_pos [M,P,3] [m] in the frame of segment
+    sphere_seg [M,P] (0 = input frame, s = after joint s), sphere_radius [M,P] [m] (0 = pad).
+    mass [M] [kg], num_joints [M], is_base [M], is_end_effector [M].
+    """
+
+    X_rot: jax.Array
+    X_pos: jax.Array
+    active: jax.Array
+    lower: jax.Array
+    upper: jax.Array
+    out_rot: jax.Array
+    out_pos: jax.Array
+    sphere_pos: jax.Array
+    sphere_seg: jax.Array
+    sphere_radius: jax.Array
+    mass: jax.Array
+    num_joints: jax.Array
+    is_base: jax.Array
+    is_end_effector: jax.Array
+    joints_per_module: int = struct.field(pytree_node=False, default=1)
+
+    @property
+    def num_modules(self) -> int:
+        return int(self.mass.shape[0])
+
+
+def _mjcf_size(g: Geom) -> tuple[float, ...]:
+    if g.kind == "box":
+        return tuple(s / 2 for s in g.size)
+    if g.kind == "cylinder":
+        return (g.size[0], g.size[1] / 2)
+    return g.size
+
+
+def module_tables(library: Library, dtype=np.float32) -> ModuleTables:
+    """Host-side tables of every module in library order."""
+    mods = library.modules
+    M, J = len(mods), library.max_joints_per_module
+    X_rot = np.tile(np.eye(3), (M, J, 1, 1))
+    X_pos = np.zeros((M, J, 3))
+    active = np.zeros((M, J), bool)
+    lower = np.zeros((M, J))
+    upper = np.zeros((M, J))
+    out_rot = np.tile(np.eye(3), (M, 1, 1))
+    out_pos = np.zeros((M, 3))
+    spheres: list[list[tuple[int, np.ndarray, float]]] = []
+    for i, m in enumerate(mods):
+        align = [np.eye(3)]  # rotation original segment frame -> normalised frame
+        for j, pj in enumerate(m.joints):
+            R_a = axis_to_z_rotation(pj.axis)
+            T = pj.T_seg_joint
+            X_rot[i, j] = align[-1].T @ T[:3, :3] @ R_a
+            X_pos[i, j] = align[-1].T @ T[:3, 3]
+            active[i, j] = True
+            lower[i, j], upper[i, j] = pj.lower, pj.upper
+            align.append(R_a)
+        out_rot[i] = align[-1].T @ m.T_seg_out[:3, :3]
+        out_pos[i] = align[-1].T @ m.T_seg_out[:3, 3]
+        sph = []
+        for lk in m.links:
+            for g in lk.geoms:
+                Rg, pg = g.T_seg_geom[:3, :3], g.T_seg_geom[:3, 3]
+                for c, r in covering_spheres(g.kind, _mjcf_size(g)):
+                    sph.append((lk.segment, align[lk.segment].T @ (Rg @ c + pg), r))
+        spheres.append(sph)
+    P = max(1, max(len(s) for s in spheres))
+    sphere_pos = np.zeros((M, P, 3))
+    sphere_seg = np.zeros((M, P), np.int32)
+    sphere_radius = np.zeros((M, P))
+    for i, sph in enumerate(spheres):
+        for k, (seg, c, r) in enumerate(sph):
+            sphere_pos[i, k], sphere_seg[i, k], sphere_radius[i, k] = c, seg, r
+    f = dtype
+    return ModuleTables(
+        X_rot=jnp.asarray(X_rot, f),
+        X_pos=jnp.asarray(X_pos, f),
+        active=jnp.asarray(active),
+        lower=jnp.asarray(lower, f),
+        upper=jnp.asarray(upper, f),
+        out_rot=jnp.asarray(out_rot, f),
+        out_pos=jnp.asarray(out_pos, f),
+        sphere_pos=jnp.asarray(sphere_pos, f),
+        sphere_seg=jnp.asarray(sphere_seg),
+        sphere_radius=jnp.asarray(sphere_radius, f),
+        mass=jnp.asarray([m.mass for m in mods], f),
+        num_joints=jnp.asarray([m.num_joints for m in mods], jnp.int32),
+        is_base=jnp.asarray([m.kind == "base" for m in mods]),
+        is_end_effector=jnp.asarray([m.end_effector for m in mods]),
+        joints_per_module=J,
+    )
+
+
+def design_indices(library: Library, names, nmax: int = NMAX) -> np.ndarray:
+    """Module names -> int32 [nmax] library indices padded with -1."""
+    idx = np.full(nmax, -1, np.int32)
+    design = library.design(names, complete=False)
+    idx[: len(design)] = [library.index(n) for n in design.names]
+    return idx
+
+
+def assemble_chain(tables: ModuleTables, modules: jax.Array) -> Chain:
+    """Padded Chain of one design given as module indices [Nmax] (-1 = empty); jittable.
+
+    Slot layout: module i owns slots i*J .. i*J+J-1. The first joint slot of module i starts
+    from the previous module's output frame, so X = out_{i-1} @ X_{i,0}."""
+    N = modules.shape[0]
+    J = tables.joints_per_module
+    valid = modules >= 0
+    idx = jnp.maximum(modules, 0)
+    f = tables.X_rot.dtype
+    eye = jnp.eye(3, dtype=f)
+    X_rot = jnp.where(valid[:, None, None, None], tables.X_rot[idx], eye)  # [N,J,3,3]
+    X_pos = jnp.where(valid[:, None, None], tables.X_pos[idx], 0.0)  # [N,J,3]
+    active = valid[:, None] & tables.active[idx]
+    lower = jnp.where(active, tables.lower[idx], 0.0)
+    upper = jnp.where(active, tables.upper[idx], 0.0)
+    out_rot = jnp.where(valid[:, None, None], tables.out_rot[idx], eye)  # [N,3,3]
+    out_pos = jnp.where(valid[:, None], tables.out_pos[idx], 0.0)
+    prev_rot = jnp.concatenate([eye[None], out_rot[:-1]])  # output frame of module i-1
+    prev_pos = jnp.concatenate([jnp.zeros((1, 3), f), out_pos[:-1]])
+    X_rot = X_rot.at[:, 0].set(prev_rot @ X_rot[:, 0])
+    X_pos = X_pos.at[:, 0].set(prev_pos + jnp.einsum("nij,nj->ni", prev_rot, X_pos[:, 0]))
+    # spheres: segment 0 lives in the module's input frame = frame i*J composed with prev_out
+    seg = tables.sphere_seg[idx]  # [N,P]
+    c = tables.sphere_pos[idx]  # [N,P,3]
+    c0 = jnp.einsum("nij,npj->npi", prev_rot, c) + prev_pos[:, None, :]
+    c = jnp.where((seg == 0)[..., None], c0, c)
+    frame = jnp.arange(N, dtype=jnp.int32)[:, None] * J + seg
+    radius = jnp.where(valid[:, None], tables.sphere_radius[idx], 0.0)
+    n_j = jnp.sum(active).astype(jnp.int32)
+    mass = jnp.sum(jnp.where(valid, tables.mass[idx], 0.0))
+    return Chain(
+        rot=X_rot.reshape(N * J, 3, 3),
+        pos=X_pos.reshape(N * J, 3),
+        lower=lower.reshape(N * J),
+        upper=upper.reshape(N * J),
+        active=active.reshape(N * J),
+        tool_rot=out_rot[-1],
+        tool_pos=out_pos[-1],
+        sphere_pos=c.reshape(-1, 3),
+        sphere_radius=radius.reshape(-1),
+        sphere_slot=frame.reshape(-1),
+        mass=mass,
+        num_joints=n_j,
+    )

@@ -1,0 +1,56 @@
+"""Reachability: batched design scoring, evaluate, workspace maps."""
+
+from modarm_jax.reach.batch import (
+    DesignScores,
+    design_cost,
+    grid_boxes,
+    make_reach_batch_fn,
+    make_reach_fn,
+    reach_batch,
+)
+from modarm_jax.reach.evaluation import Evaluation, evaluate
+from modarm_jax.reach.workspace import (
+    DEFAULT_CHUNK,
+    Reachability,
+    WorkspaceError,
+    add_parser,
+    cmd_evaluate,
+    format_summary,
+    load_obstacles,
+    obstacle_boxes,
+    parse_direction,
+    plot_slices,
+    random_obstacles,
+    sample_targets,
+    slice_maps,
+    summarize,
+    workspace_map,
+    write_report,
+)
+
+__all__ = [
+    "DesignScores",
+    "reach_batch",
+    "make_reach_fn",
+    "make_reach_batch_fn",
+    "grid_boxes",
+    "design_cost",
+    "Evaluation",
+    "evaluate",
+    "WorkspaceError",
+    "Reachability",
+    "workspace_map",
+    "sample_targets",
+    "obstacle_boxes",
+    "random_obstacles",
+    "load_obstacles",
+    "parse_direction",
+    "summarize",
+    "slice_maps",
+    "plot_slices",
+    "write_report",
+    "format_summary",
+    "add_parser",
+    "cmd_evaluate",
+    "DEFAULT_CHUNK",
+]

@@ -1,0 +1,129 @@
+"""Reachability of designs given as module-index arrays, fully on device (jittable).
+
+`reach_batch` scores D designs x T tasks in one call (chains assembled in jit, one IK lane
+per design x task); `make_reach_fn` is the single design / single task form the RL environment
+plugs in. Both apply the paper's test: position and direction within tolerance, joint limits
+respected, no collision sphere inside an obstacle, target not inside an obstacle.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from modarm_jax import objective
+from modarm_jax.ik import Boxes, Grid, IKConfig, IKParams, grid_collides, solve
+from modarm_jax.kinematics import ModuleTables, assemble_chain
+from modarm_jax.tasks import CELL, GRID_SHAPE, TASK_SPACE_LO, inside_boxes
+
+__all__ = [
+    "DesignScores",
+    "reach_batch",
+    "make_reach_fn",
+    "make_reach_batch_fn",
+    "grid_boxes",
+    "design_cost",
+]
+
+
+@struct.dataclass
+class DesignScores:
+    """reached [D,T] bool, pos_err [D,T] [m], dir_err [D,T], score [D,T] (F), q [D,T,S] [rad]."""
+
+    reached: jax.Array
+    pos_err: jax.Array
+    dir_err: jax.Array
+    score: jax.Array
+    q: jax.Array
+
+
+def grid_boxes(occupancy: jax.Array) -> Boxes:
+    """Occupancy grid [8,8,4] bool -> Boxes of all 256 cells, masked by occupancy (jittable)."""
+    ii, jj, kk = jnp.meshgrid(*(jnp.arange(n) for n in GRID_SHAPE), indexing="ij")
+    idx = jnp.stack([ii, jj, kk], axis=-1).reshape(-1, 3).astype(jnp.float32)
+    lo = jnp.asarray(TASK_SPACE_LO, jnp.float32) + idx * CELL
+    return Boxes(lo=lo, hi=lo + CELL, mask=occupancy.reshape(-1))
+
+
+def design_cost(tables: ModuleTables, modules: jax.Array, w_j, w_m) -> jax.Array:
+    """W_J * N_J + W_M * M of a design given as module indices [N] (-1 = empty)."""
+    valid = modules >= 0
+    idx = jnp.maximum(modules, 0)
+    nj = jnp.sum(jnp.where(valid, tables.num_joints[idx], 0))
+    mass = jnp.sum(jnp.where(valid, tables.mass[idx], 0.0))
+    return objective.design_cost(nj, mass, w_j, w_m)
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def reach_batch(
+    tables: ModuleTables,
+    modules: jax.Array,
+    target_pos: jax.Array,
+    target_dir: jax.Array,
+    boxes: Boxes,
+    key: jax.Array,
+    config: IKConfig = IKConfig(),  # noqa: B008
+    params: IKParams = IKParams(),  # noqa: B008
+    w_j: float = objective.W_J,
+    w_m: float = objective.W_M,
+    reach_reward: float = 10.0,
+) -> DesignScores:
+    """Every design (modules [D,N] int32, -1 padded) on every task (target_pos, target_dir
+    [T,3], boxes [T,K]); tolerances from params. Returns [D,T] arrays."""
+    D, T = modules.shape[0], target_pos.shape[0]
+    chains = jax.vmap(assemble_chain, in_axes=(None, 0))(tables, modules)
+    d_idx = jnp.repeat(jnp.arange(D), T)
+    t_idx = jnp.tile(jnp.arange(T), D)
+    lane_chain = jax.tree.map(lambda x: x[d_idx], chains)
+    lane_boxes = jax.tree.map(lambda x: x[t_idx], boxes)
+    res = solve(lane_chain, target_pos[t_idx], target_dir[t_idx], key, lane_boxes, config, params)
+    inside = inside_boxes(target_pos, boxes.lo, boxes.hi, boxes.mask)  # [T]
+    reached = (res.reached & ~inside[t_idx]).reshape(D, T)
+    cost = jax.vmap(design_cost, in_axes=(None, 0, None, None))(tables, modules, w_j, w_m)
+    score = reach_reward * reached - cost[:, None]
+    S = res.q.shape[-1]
+    return DesignScores(
+        reached=reached,
+        pos_err=res.pos_err.reshape(D, T),
+        dir_err=res.dir_err.reshape(D, T),
+        score=score,
+        q=res.q.reshape(D, T, S),
+    )
+
+
+def _target_blocked(target_pos: jax.Array, occupancy: jax.Array) -> jax.Array:
+    """A target inside (or on the boundary of) an occupied cell is unreachable."""
+    return grid_collides(target_pos[None], jnp.full((1,), 1e-6), Grid(occupancy))
+
+
+def make_reach_fn(tables: ModuleTables, config: IKConfig = IKConfig(restarts=4)):  # noqa: B008
+    """reach_fn(key, modules [N], target_pos [3], target_dir [3], occupancy [8,8,4], params)
+    -> bool for the environment; params supplies eps_p and eps_n (e.g. env.EnvParams)."""
+
+    def reach_fn(key, modules, target_pos, target_dir, occupancy, params) -> jax.Array:
+        chain = assemble_chain(tables, modules)
+        prm = IKParams(eps_p=params.eps_p, eps_n=params.eps_n)
+        res = solve(chain, target_pos[None], target_dir[None], key, Grid(occupancy), config, prm)
+        return res.reached[0] & ~_target_blocked(target_pos, occupancy)
+
+    return reach_fn
+
+
+def make_reach_batch_fn(tables: ModuleTables, config: IKConfig = IKConfig(restarts=4)):  # noqa: B008
+    """The batched form of make_reach_fn: reach_batch_fn(keys [K], modules [K,N],
+    target_pos [K,3], target_dir [K,3], occupancy [K,8,8,4], params) -> [K] bool, the same
+    answers as vmapping reach_fn (key k gives design k the starts it would get alone), but one
+    solve over K per-lane chains with the restarts as the outer lane axis: ~25% faster than
+    the vmap, whose [K, restarts] lane layout the CPU vectorizes worse."""
+
+    def reach_batch_fn(keys, modules, target_pos, target_dir, occupancy, params) -> jax.Array:
+        chains = jax.vmap(assemble_chain, in_axes=(None, 0))(tables, modules)
+        prm = IKParams(eps_p=params.eps_p, eps_n=params.eps_n)
+        grid = Grid(occupancy)
+        res = solve(chains, target_pos, target_dir, keys, grid, config, prm)
+        return res.reached & ~jax.vmap(_target_blocked)(target_pos, occupancy)
+
+    return reach_batch_fn

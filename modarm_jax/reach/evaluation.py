@@ -1,0 +1,173 @@
+"""evaluate(): every design x every task through the batched IK, scored with the paper's F.
+
+F(C, T) = reach(C, T) - W_J * N_J(C) - W_M * M(C), reach = 10 when the IK meets the position and
+direction tolerances inside the joint limits without touching an obstacle, else 0.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+
+import jax
+import numpy as np
+
+from modarm_jax.compiler import compile_chain
+from modarm_jax.host import tree_take
+from modarm_jax.ik import Boxes, IKConfig, IKParams, solve_two_stage
+from modarm_jax.kinematics import NUM_SLOTS, Chain, trim_spheres
+from modarm_jax.library import Design, Library, as_designs
+from modarm_jax.objective import REACH_REWARD, W_J, W_M, design_cost
+from modarm_jax.tasks import Tasks, inside_boxes
+
+__all__ = ["Evaluation", "evaluate"]
+
+SMALL_SLOTS = 8  # slot bucket for designs with few joints
+
+
+@dataclasses.dataclass
+class Evaluation:
+    """Per design x task results (numpy): reached [D,T] bool, q [D,T,S] [rad] (chain order,
+    the first num_joints[d] entries are the design's joints), pos_err [D,T] [m], dir_err [D,T]
+    (1 - n.n_ee), within_limits, collision_free [D,T] bool, score [D,T] (F)."""
+
+    designs: list[Design]
+    reached: np.ndarray
+    q: np.ndarray
+    pos_err: np.ndarray
+    dir_err: np.ndarray
+    within_limits: np.ndarray
+    collision_free: np.ndarray
+    score: np.ndarray
+
+    @property
+    def total_score(self) -> np.ndarray:
+        """sum_i F(C, T_i) per design [D]."""
+        return self.score.sum(axis=1)
+
+    @property
+    def all_reached(self) -> np.ndarray:
+        return self.reached.all(axis=1)
+
+    def joint_solution(self, d: int, t: int) -> np.ndarray:
+        """q of design d on task t, only the design's actuated joints [rad]."""
+        return self.q[d, t, : self.designs[d].num_joints]
+
+
+def _stack_np(chains: list[Chain]) -> Chain:
+    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *chains)
+
+
+def _bucket(n: int, chunk: int) -> int:
+    """Pad batch sizes to powers of two (>= 64, <= chunk) so repeated calls reuse compilations."""
+    return min(chunk, max(64, 1 << int(np.ceil(np.log2(max(n, 1))))))
+
+
+_CHAINS: collections.OrderedDict = collections.OrderedDict()  # LRU of compiled chains
+_CHAINS_MAX = 256
+
+
+def _compiled_chain(design: Design, num_slots: int) -> Chain:
+    """compile_chain(design, num_slots), remembered for the last _CHAINS_MAX designs (the
+    same module objects): compiling from MJCF costs ~8 ms per design, and a search's final
+    check often meets designs already checked."""
+    key = (tuple(map(id, design.modules)), num_slots)
+    hit = _CHAINS.get(key)
+    if hit is not None and all(a is b for a, b in zip(hit[0], design.modules, strict=True)):
+        _CHAINS.move_to_end(key)
+        return hit[1]
+    chain = compile_chain(design, num_slots=num_slots)
+    _CHAINS[key] = (design.modules, chain)  # holding the modules keeps their ids unique
+    if len(_CHAINS) > _CHAINS_MAX:
+        _CHAINS.popitem(last=False)
+    return chain
+
+
+def evaluate(
+    library: Library,
+    designs,
+    tasks: Tasks,
+    key: jax.Array | None = None,
+    ik_config: IKConfig | None = None,
+    ik_params: IKParams | None = None,
+    w_j: float = W_J,
+    w_m: float = W_M,
+    num_slots: int | None = None,
+    chunk: int = 4096,
+    chains: list[Chain] | None = None,
+    fixed_shapes: bool = False,
+) -> Evaluation:
+    """Evaluate designs (Design, names, or a list of them) on tasks with the batched IK.
+
+    The solver works to the strictest tolerance among the tasks; `reached` is then judged per
+    task with its own eps_p / eps_n. Lanes (design, task) run in chunks of at most `chunk`.
+    num_slots: padded joint slots; None picks 8 when every design has at most 8 joints, else 15
+    (fewer slots: less work per iteration and a shorter compile). fixed_shapes: keep the full
+    padded sphere count instead of trimming it, so that calls on different designs share at
+    most two compilations (8 or 15 slots; for many small calls, e.g. every search's final check).
+    """
+    ds = as_designs(library, designs)
+    if num_slots is None:
+        small = max(d.num_joints for d in ds) <= SMALL_SLOTS
+        num_slots = SMALL_SLOTS if small else NUM_SLOTS
+    if chains is None:
+        chains = [_compiled_chain(d, num_slots) for d in ds]
+        if not fixed_shapes:
+            chains = trim_spheres(chains)
+    key = jax.random.PRNGKey(0) if key is None else key
+    cfg = ik_config or IKConfig(restarts=8)
+    eps_p = np.asarray(tasks.eps_p, dtype=np.float64)
+    eps_n = np.asarray(tasks.eps_n, dtype=np.float64)
+    prm = ik_params or IKParams()
+    prm = prm.replace(eps_p=float(eps_p.min()), eps_n=float(eps_n.min()))
+    D, T = len(ds), len(tasks)
+    S = int(np.asarray(chains[0].lower).shape[-1])
+    stacked = _stack_np(chains)
+    t_pos = np.asarray(tasks.position)
+    t_dir = np.asarray(tasks.direction)
+    b_lo, b_hi, b_mask = (np.asarray(x) for x in (tasks.box_lo, tasks.box_hi, tasks.box_mask))
+
+    lanes_d = np.repeat(np.arange(D), T)
+    lanes_t = np.tile(np.arange(T), D)
+    n = D * T
+    out = {k: np.zeros(n, dtype=bool) for k in ("reached", "within_limits", "collision_free")}
+    out["pos_err"] = np.zeros(n)
+    out["dir_err"] = np.zeros(n)
+    q = np.zeros((n, S))
+    for c, start in enumerate(range(0, n, chunk)):
+        idx = np.arange(start, min(n, start + chunk))
+        B = _bucket(len(idx), chunk)
+        pad = np.concatenate([idx, np.full(B - len(idx), idx[0])])
+        d_idx, t_idx = lanes_d[pad], lanes_t[pad]
+        chain = tree_take(stacked, 0) if D == 1 else tree_take(stacked, d_idx)
+        boxes = Boxes(lo=b_lo[t_idx], hi=b_hi[t_idx], mask=b_mask[t_idx])
+        res = solve_two_stage(
+            chain, t_pos[t_idx], t_dir[t_idx], jax.random.fold_in(key, c), boxes, cfg, prm
+        )
+        k = len(idx)
+        for name in ("within_limits", "collision_free", "pos_err", "dir_err"):
+            out[name][idx] = np.asarray(getattr(res, name))[:k]
+        q[idx] = np.asarray(res.q)[:k]
+    ok = (
+        (out["pos_err"] <= eps_p[lanes_t])
+        & (out["dir_err"] <= eps_n[lanes_t])
+        & out["within_limits"]
+        & out["collision_free"]
+    )
+    # A target inside an obstacle is unreachable, whatever the arm does.
+    inside = inside_boxes(t_pos, b_lo, b_hi, b_mask)
+    ok &= ~inside[lanes_t]
+    nj = np.array([d.num_joints for d in ds], dtype=np.float64)
+    mass = np.array([d.mass for d in ds])
+    reached = ok.reshape(D, T)
+    score = REACH_REWARD * reached - design_cost(nj, mass, w_j, w_m)[:, None]
+    return Evaluation(
+        designs=ds,
+        reached=reached,
+        q=q.reshape(D, T, S),
+        pos_err=out["pos_err"].reshape(D, T),
+        dir_err=out["dir_err"].reshape(D, T),
+        within_limits=out["within_limits"].reshape(D, T),
+        collision_free=out["collision_free"].reshape(D, T),
+        score=score,
+    )
