@@ -8,7 +8,7 @@ PYTEST_ARGS ?=
 GRID ?= experiments/sweeps/paper.toml
 SWEEP_ARGS ?=
 
-.PHONY: demo test test-all lint format bench sweep install clean
+.PHONY: demo test test-all test-perf lint format bench sweep install clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -35,7 +35,10 @@ test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 test-all: $(STAMP)
-	$(PY) -m pytest --runslow $(PYTEST_ARGS)
+	$(PY) -m pytest --runslow --runperf $(PYTEST_ARGS)
+
+test-perf: $(STAMP)
+	$(PY) -m pytest --runperf -m perf $(PYTEST_ARGS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check modarm_jax tests experiments library

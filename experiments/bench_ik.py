@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from benchutil import cpu_model
 
-from modarm_jax.ik import solver as ik
+from modarm_jax import ik
 from modarm_jax.kinematics import reference_6dof, serial_chain
 
 EPS_P, EPS_N = 0.01, 0.01
@@ -64,7 +64,7 @@ def bench_case(name, chain, batch, config, params, repeats, rng, per_lane=False,
     S = chain.lower.shape[0]
     q_true = rng.uniform(chain.lower, chain.upper, size=(batch, S))
     p, n = numpy_fk(chain, q_true)
-    chain_j = jax.tree.map(jnp.asarray, ik._as_f32_chain(chain))
+    chain_j = jax.tree.map(jnp.asarray, ik.as_f32_chain(chain))
     if per_lane:  # the same chain copied into every lane (as when each target has its design)
         chain_j = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch, *x.shape)) + 0, chain_j)
     p_j, n_j = jnp.asarray(p, jnp.float32), jnp.asarray(n, jnp.float32)
@@ -118,7 +118,7 @@ def bench_case(name, chain, batch, config, params, repeats, rng, per_lane=False,
 
 def xla_settings_ab(config, params, repeats) -> list[dict]:
     """The 15-slot chain at batch 4096, shared and copied per lane, in fresh processes with and
-    without modarm_jax's XLA settings (_fastmath.configure_xla), side by side in this run."""
+    without modarm_jax's XLA settings (_xla.configure_xla), side by side in this run."""
     import subprocess
     import sys
 

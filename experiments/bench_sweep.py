@@ -25,8 +25,8 @@ import numpy as np
 from benchutil import machine
 
 from modarm_jax import load_library
+from modarm_jax import sweep as S
 from modarm_jax.rl import jitted, make_design_env, preset, run_training
-from modarm_jax.sweep import core as S
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def fresh_programs() -> None:
     """Forget every compiled training program (the next call compiles from scratch)."""
     jitted.cache_clear()
-    S._PROGRAMS.clear()
+    S.clear_programs()
     jax.clear_caches()
 
 

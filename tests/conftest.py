@@ -1,4 +1,5 @@
-"""Shared fixtures: the bundled library, a tiny test library, and the --runslow switch."""
+"""Shared fixtures: the bundled library, a tiny test library, and the --runslow / --runperf
+switches (tests marked `slow` or `perf` are skipped by default; `make test-all` runs them)."""
 
 from __future__ import annotations
 
@@ -14,15 +15,19 @@ os.environ.setdefault("MODARM_CACHE_DIR", "")
 
 def pytest_addoption(parser):
     parser.addoption("--runslow", action="store_true", default=False, help="run slow tests")
+    parser.addoption(
+        "--runperf", action="store_true", default=False, help="run checks of compiled programs"
+    )
 
 
 def pytest_collection_modifyitems(config, items):
-    if config.getoption("--runslow"):
-        return
-    skip = pytest.mark.skip(reason="slow: run with --runslow (make test-all)")
-    for item in items:
-        if "slow" in item.keywords:
-            item.add_marker(skip)
+    for marker in ("slow", "perf"):
+        if config.getoption(f"--run{marker}"):
+            continue
+        skip = pytest.mark.skip(reason=f"{marker}: run with --run{marker} (make test-all)")
+        for item in items:
+            if marker in item.keywords:
+                item.add_marker(skip)
 
 
 @pytest.fixture(scope="session")

@@ -76,7 +76,7 @@ def _tool_pose(xml: str, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def scene_mjcf(design, q, target_pos, target_dir, obstacles=None) -> str:
-    """Full MJCF of the design (compiler.design_mjcf) plus a floor, lights, the target (red
+    """Full MJCF of the design (`design_mjcf`) plus a floor, lights, the target (red
     sphere and approach arrow ending at it) and the tool axis at q (green), all visual only."""
     from modarm_jax.compiler.mjcf import design_mjcf
 
@@ -200,25 +200,20 @@ def _box_faces(lo, hi) -> list[np.ndarray]:
     return [v[i] for i in idx]
 
 
-def _render_matplotlib(
-    xml: str, q, target_pos, target_dir, obstacles, path: Path, title: str
-) -> None:
-    import mujoco
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
-    m = mujoco.MjModel.from_xml_string(xml)
-    d = mujoco.MjData(m)
-    d.qpos[: len(q)] = q
-    mujoco.mj_kinematics(m, d)
-    fig = Figure(figsize=(6.4, 4.8), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(projection="3d")
-    for b in range(1, m.nbody):  # kinematic skeleton: parent body -> body
+def _draw_skeleton(ax, m, d) -> None:
+    """The kinematic skeleton: a line from each body's parent to the body."""
+    for b in range(1, m.nbody):
         a = d.xpos[m.body_parentid[b]]
         c = d.xpos[b]
         ax.plot(*np.stack([a, c]).T, color="0.35", lw=1.0)
+
+
+def _draw_arm_geoms(ax, m, d) -> None:
+    """The arm's collision geoms: cylinders and capsules as thick lines, boxes as faces, other
+    kinds as points (scene extras, obstacles and the target are skipped)."""
+    import mujoco
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
     for g in range(m.ngeom):
         name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
         if name.startswith(("obstacle", "floor", "target", "tool_axis")):
@@ -237,6 +232,11 @@ def _render_matplotlib(
             )
         else:
             ax.scatter(*c, color=col, s=max(4, 4e4 * s[0] ** 2))
+
+
+def _draw_obstacles(ax, obstacles) -> None:
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
     for lo, hi in np.asarray(obstacles).reshape(-1, 2, 3):
         ax.add_collection3d(
             Poly3DCollection(
@@ -246,6 +246,12 @@ def _render_matplotlib(
                 lw=0.6,
             )
         )
+
+
+def _draw_target_and_tool(ax, m, d, target_pos, target_dir) -> None:
+    """The target (red point and approach arrow ending at it) and the tool axis (green)."""
+    import mujoco
+
     p = np.asarray(target_pos, dtype=np.float64)
     n = np.asarray(target_dir, dtype=np.float64)
     n = n / np.linalg.norm(n)
@@ -255,6 +261,10 @@ def _render_matplotlib(
     pt, nt = d.site_xpos[sid], d.site_xmat[sid].reshape(3, 3)[:, 2]
     ax.quiver(*pt, *(0.8 * ARROW * nt), color="green", arrow_length_ratio=0.3, lw=1.5)
     ax.scatter(*pt, color="green", s=15, depthshade=False, label="tool")
+
+
+def _style_axes(ax, title: str) -> None:
+    """Workspace limits [m] (x, y in -1..1, z in 0..1), labels, view and legend."""
     ax.set_xlim(-1, 1)
     ax.set_ylim(-1, 1)
     ax.set_zlim(0, 1)
@@ -265,6 +275,27 @@ def _render_matplotlib(
     ax.view_init(elev=22, azim=-45)
     ax.set_title(title, fontsize=9)
     ax.legend(loc="upper left", fontsize=8)
+
+
+def _render_matplotlib(
+    xml: str, q, target_pos, target_dir, obstacles, path: Path, title: str
+) -> None:
+    import mujoco
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    m = mujoco.MjModel.from_xml_string(xml)
+    d = mujoco.MjData(m)
+    d.qpos[: len(q)] = q
+    mujoco.mj_kinematics(m, d)
+    fig = Figure(figsize=(6.4, 4.8), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(projection="3d")
+    _draw_skeleton(ax, m, d)
+    _draw_arm_geoms(ax, m, d)
+    _draw_obstacles(ax, obstacles)
+    _draw_target_and_tool(ax, m, d, target_pos, target_dir)
+    _style_axes(ax, title)
     fig.savefig(path)
 
 

@@ -1,38 +1,40 @@
 """Batched damped-least-squares inverse kinematics with joint limits and collision checks."""
 
-from modarm_jax.ik.fastmath import SINCOS_MAX_ERR, fused_outputs, recip, rsqrt, sincos, wrap_angle
-from modarm_jax.ik.solver import (
-    Boxes,
+from modarm_jax.ik.collision import (
     Grid,
-    IKConfig,
-    IKParams,
-    IKResult,
     collides,
-    dls_step,
     grid_collides,
     lane_collision_free,
-    solve,
-    solve_two_stage,
-    stage2_improves,
+    lanes_sphere_centres,
 )
+from modarm_jax.ik.config import Boxes, IKConfig, IKParams, IKResult
+from modarm_jax.ik.driver import solve, solve_two_stage, stage2_improves
+from modarm_jax.ik.fastmath import SINCOS_MAX_ERR, fused_outputs, recip, rsqrt, sincos, wrap_angle
+from modarm_jax.ik.kernel import SoAChain, SoATargets, as_f32_chain, dls_step, pack_chain, soa_chain
 
 __all__ = [
+    "collides",
+    "Grid",
+    "grid_collides",
+    "lane_collision_free",
+    "lanes_sphere_centres",
+    "IKConfig",
+    "IKParams",
+    "Boxes",
+    "IKResult",
+    "solve",
+    "solve_two_stage",
+    "stage2_improves",
     "sincos",
     "recip",
     "rsqrt",
     "wrap_angle",
     "fused_outputs",
     "SINCOS_MAX_ERR",
-    "stage2_improves",
-    "lane_collision_free",
-    "collides",
-    "grid_collides",
-    "IKConfig",
-    "IKParams",
-    "IKResult",
-    "Boxes",
-    "Grid",
-    "solve",
-    "solve_two_stage",
+    "SoAChain",
+    "SoATargets",
+    "pack_chain",
+    "soa_chain",
+    "as_f32_chain",
     "dls_step",
 ]

@@ -5,7 +5,7 @@ IK solver. Each helper here exists because the plain jnp
 equivalent either is slow per element (``jnp.sin``/``jnp.cos``) or makes XLA split one loop
 iteration into many fusions (``lax.rsqrt``/divide feeding several consumers, several outputs
 each recomputing the shared forward kinematics). Every helper is elementwise, float32-exact to
-the bound stated in its docstring, and has a test in tests/ik/.
+the bound stated in its docstring, and has a test in tests/ik/test_fastmath.py.
 """
 
 from __future__ import annotations

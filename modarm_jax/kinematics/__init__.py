@@ -14,7 +14,7 @@ from modarm_jax.kinematics.chain import (
     trim_spheres,
 )
 from modarm_jax.kinematics.forward import fk, frames, jacobian, rot_z, sphere_centres
-from modarm_jax.kinematics.geometry import covering_spheres, homogeneous, rpy_from_matrix
+from modarm_jax.kinematics.geometry import covering_spheres, homogeneous, mjcf_size, rpy_from_matrix
 from modarm_jax.kinematics.tables import ModuleTables, assemble_chain, design_indices, module_tables
 
 __all__ = [
@@ -35,6 +35,7 @@ __all__ = [
     "sphere_centres",
     "rot_z",
     "covering_spheres",
+    "mjcf_size",
     "homogeneous",
     "rpy_from_matrix",
     "ModuleTables",

@@ -212,7 +212,9 @@ def serial_chain(
 
 
 def reference_6dof(num_slots: int = NUM_SLOTS) -> Chain:
-    """The 6-DOF chain of ../shared/reference-figures.md (axes z,y,y,z,y,z; limits in deg)."""
+    """A 6-DOF test arm: joint axes z, y, y, z, y, z at offsets 0, 0.3, 0.4, 0.35, 0.1, 0.1 m
+    along z (each in the frame after the previous joint), limits +/-160, +/-145, +/-120 deg
+    (repeated for joints 4-6), tool 0.08 m along z beyond the last joint; padded to num_slots."""
     d = np.deg2rad
     return serial_chain(
         axes=[(0, 0, 1), (0, 1, 0), (0, 1, 0), (0, 0, 1), (0, 1, 0), (0, 0, 1)],

@@ -1,8 +1,8 @@
 """Readable single-design kinematics of a padded Chain (vmap at the call site).
 
-Frames follow modarm_jax.chain: J_k = F_{k-1} X_k, F_k = J_k Rz(q_k), tool = F_S (tool_rot,
-tool_pos). These are the reference implementations; the IK solver's fast kernels (ik.py: the
-DLS step, the sphere centres of all lanes) are tested against them.
+Frames follow the Chain convention (kinematics.chain): J_k = F_{k-1} X_k, F_k = J_k Rz(q_k),
+tool = F_S (tool_rot, tool_pos). These are the reference implementations; the IK solver's fast
+kernels (modarm_jax.ik: the DLS step, the sphere centres of all lanes) are tested against them.
 """
 
 from __future__ import annotations

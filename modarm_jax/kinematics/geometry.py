@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["covering_spheres", "homogeneous", "rpy_from_matrix"]
+__all__ = ["covering_spheres", "mjcf_size", "homogeneous", "rpy_from_matrix"]
 
 
 def covering_spheres(kind: str, size: tuple[float, ...]) -> list[tuple[np.ndarray, float]]:
@@ -31,6 +31,16 @@ def covering_spheres(kind: str, size: tuple[float, ...]) -> list[tuple[np.ndarra
         ]
         return [(np.array([x, y, z]), R) for x in grids[0] for y in grids[1] for z in grids[2]]
     raise ValueError(f"unsupported geom kind {kind!r}")
+
+
+def mjcf_size(kind: str, size: tuple[float, ...]) -> tuple[float, ...]:
+    """MJCF size of a library geom: box full extents -> half-extents, cylinder (radius, length)
+    -> (radius, half-length), sphere (radius,) unchanged."""
+    if kind == "box":
+        return tuple(s / 2 for s in size)
+    if kind == "cylinder":
+        return (size[0], size[1] / 2)
+    return size
 
 
 def homogeneous(R: np.ndarray, p: np.ndarray | None = None) -> np.ndarray:

@@ -6,7 +6,7 @@ to z), the transform after the last joint to the output/tool frame, and covering
 segment. `assemble_chain(tables, modules)` (jittable, vmappable) builds the padded Chain of a
 design given as Nmax module indices (-1 = empty): module i owns slots i*J .. i*J+J-1, so the
 chain has Nmax*J slots and a batch of designs is one array batch. It equals the compiler's
-template chain (tested), without any host work per design.
+template chain (`compiler.compile_chain`, tested), without any host work per design.
 """
 
 from __future__ import annotations
@@ -17,8 +17,9 @@ import numpy as np
 from flax import struct
 
 from modarm_jax.kinematics.chain import Chain, axis_to_z_rotation
-from modarm_jax.kinematics.geometry import covering_spheres
-from modarm_jax.library import NMAX, Geom, Library
+from modarm_jax.kinematics.geometry import covering_spheres, mjcf_size
+from modarm_jax.library import Library
+from modarm_jax.objective import NMAX
 
 __all__ = ["ModuleTables", "module_tables", "assemble_chain", "design_indices"]
 
@@ -55,14 +56,6 @@ class ModuleTables:
         return int(self.mass.shape[0])
 
 
-def _mjcf_size(g: Geom) -> tuple[float, ...]:
-    if g.kind == "box":
-        return tuple(s / 2 for s in g.size)
-    if g.kind == "cylinder":
-        return (g.size[0], g.size[1] / 2)
-    return g.size
-
-
 def module_tables(library: Library, dtype=np.float32) -> ModuleTables:
     """Host-side tables of every module in library order."""
     mods = library.modules
@@ -91,7 +84,7 @@ def module_tables(library: Library, dtype=np.float32) -> ModuleTables:
         for lk in m.links:
             for g in lk.geoms:
                 Rg, pg = g.T_seg_geom[:3, :3], g.T_seg_geom[:3, 3]
-                for c, r in covering_spheres(g.kind, _mjcf_size(g)):
+                for c, r in covering_spheres(g.kind, mjcf_size(g.kind, g.size)):
                     sph.append((lk.segment, align[lk.segment].T @ (Rg @ c + pg), r))
         spheres.append(sph)
     P = max(1, max(len(s) for s in spheres))
@@ -131,6 +124,11 @@ def design_indices(library: Library, names, nmax: int = NMAX) -> np.ndarray:
 
 def assemble_chain(tables: ModuleTables, modules: jax.Array) -> Chain:
     """Padded Chain of one design given as module indices [Nmax] (-1 = empty); jittable.
+
+    Two routes lead from a design to its chain, kept for speed and tested to agree: this one
+    (device-side, no host work per design) scores batches of designs in the search, training and
+    sweeps; `compiler.compile_chain` (template MJCF read by MuJoCo) serves `reach.evaluate` (the
+    final check of found designs), the workspace maps and the exports.
 
     Slot layout: module i owns slots i*J .. i*J+J-1. The first joint slot of module i starts
     from the previous module's output frame, so X = out_{i-1} @ X_{i,0}."""

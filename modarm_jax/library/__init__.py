@@ -2,58 +2,48 @@
 
 import importlib
 
-from modarm_jax.library.core import (
-    NMAX,
-    Connector,
-    Design,
-    Geom,
+from modarm_jax.library.loader import (
     Library,
-    LinkInfo,
-    Module,
-    PathJoint,
     as_design,
     as_designs,
     default_library_path,
     load_design,
     load_library,
-    load_module,
 )
+from modarm_jax.library.modules import NMAX, Connector, Design, Geom, LinkInfo, Module, PathJoint
+from modarm_jax.library.urdf import load_module
 
 __all__ = [
     "default_library_path",
     "as_design",
     "as_designs",
+    "Library",
+    "load_library",
+    "load_design",
     "Connector",
     "Geom",
     "LinkInfo",
     "PathJoint",
     "Module",
-    "Library",
     "Design",
-    "load_library",
-    "load_module",
-    "load_design",
     "NMAX",
+    "PLACEHOLDER_MASS",
+    "MESH_PAD",
     "ImportedModule",
     "SkippedModule",
     "ImportReport",
     "import_timor",
-    "add_import_parser",
-    "cmd_import",
-    "MESH_PAD",
-    "PLACEHOLDER_MASS",
+    "load_module",
 ]
 
 
 _LAZY = {
-    "ImportedModule": "timor",
-    "SkippedModule": "timor",
-    "ImportReport": "timor",
-    "import_timor": "timor",
-    "add_import_parser": "timor",
-    "cmd_import": "timor",
-    "MESH_PAD": "timor",
-    "PLACEHOLDER_MASS": "timor",
+    "PLACEHOLDER_MASS": "timor_convert",
+    "MESH_PAD": "timor_geometry",
+    "ImportedModule": "timor_import",
+    "SkippedModule": "timor_import",
+    "ImportReport": "timor_import",
+    "import_timor": "timor_import",
 }
 
 

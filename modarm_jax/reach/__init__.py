@@ -8,25 +8,21 @@ from modarm_jax.reach.batch import (
     make_reach_fn,
     reach_batch,
 )
-from modarm_jax.reach.evaluation import Evaluation, evaluate
-from modarm_jax.reach.workspace import (
-    DEFAULT_CHUNK,
-    Reachability,
+from modarm_jax.reach.evaluation import Evaluation, cached_chain, evaluate
+from modarm_jax.reach.sharding import DEFAULT_CHUNK
+from modarm_jax.reach.targets import (
     WorkspaceError,
-    add_parser,
-    cmd_evaluate,
-    format_summary,
+    check_positive,
     load_obstacles,
     obstacle_boxes,
     parse_direction,
-    plot_slices,
+    parse_region,
     random_obstacles,
     sample_targets,
-    slice_maps,
-    summarize,
-    workspace_map,
-    write_report,
 )
+from modarm_jax.reach.workspace_maps import workspace_map
+from modarm_jax.reach.workspace_report import format_summary, plot_slices, write_report
+from modarm_jax.reach.workspace_result import Reachability, slice_maps, summarize
 
 __all__ = [
     "DesignScores",
@@ -37,20 +33,21 @@ __all__ = [
     "design_cost",
     "Evaluation",
     "evaluate",
+    "cached_chain",
+    "DEFAULT_CHUNK",
     "WorkspaceError",
-    "Reachability",
-    "workspace_map",
+    "check_positive",
+    "parse_direction",
+    "parse_region",
     "sample_targets",
     "obstacle_boxes",
     "random_obstacles",
     "load_obstacles",
-    "parse_direction",
-    "summarize",
-    "slice_maps",
+    "workspace_map",
     "plot_slices",
     "write_report",
     "format_summary",
-    "add_parser",
-    "cmd_evaluate",
-    "DEFAULT_CHUNK",
+    "Reachability",
+    "summarize",
+    "slice_maps",
 ]

@@ -69,7 +69,7 @@ def reach_batch(
     params: IKParams = IKParams(),  # noqa: B008
     w_j: float = objective.W_J,
     w_m: float = objective.W_M,
-    reach_reward: float = 10.0,
+    reach_reward: float = objective.REACH_REWARD,
 ) -> DesignScores:
     """Every design (modules [D,N] int32, -1 padded) on every task (target_pos, target_dir
     [T,3], boxes [T,K]); tolerances from params. Returns [D,T] arrays."""

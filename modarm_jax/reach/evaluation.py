@@ -20,7 +20,7 @@ from modarm_jax.library import Design, Library, as_designs
 from modarm_jax.objective import REACH_REWARD, W_J, W_M, design_cost
 from modarm_jax.tasks import Tasks, inside_boxes
 
-__all__ = ["Evaluation", "evaluate"]
+__all__ = ["Evaluation", "evaluate", "cached_chain"]
 
 SMALL_SLOTS = 8  # slot bucket for designs with few joints
 
@@ -67,7 +67,7 @@ _CHAINS: collections.OrderedDict = collections.OrderedDict()  # LRU of compiled 
 _CHAINS_MAX = 256
 
 
-def _compiled_chain(design: Design, num_slots: int) -> Chain:
+def cached_chain(design: Design, num_slots: int) -> Chain:
     """compile_chain(design, num_slots), remembered for the last _CHAINS_MAX designs (the
     same module objects): compiling from MJCF costs ~8 ms per design, and a search's final
     check often meets designs already checked."""
@@ -107,33 +107,55 @@ def evaluate(
     most two compilations (8 or 15 slots; for many small calls, e.g. every search's final check).
     """
     ds = as_designs(library, designs)
-    if num_slots is None:
-        small = max(d.num_joints for d in ds) <= SMALL_SLOTS
-        num_slots = SMALL_SLOTS if small else NUM_SLOTS
     if chains is None:
-        chains = [_compiled_chain(d, num_slots) for d in ds]
-        if not fixed_shapes:
-            chains = trim_spheres(chains)
+        chains = _design_chains(ds, num_slots, fixed_shapes)
     key = jax.random.PRNGKey(0) if key is None else key
     cfg = ik_config or IKConfig(restarts=8)
     eps_p = np.asarray(tasks.eps_p, dtype=np.float64)
     eps_n = np.asarray(tasks.eps_n, dtype=np.float64)
     prm = ik_params or IKParams()
     prm = prm.replace(eps_p=float(eps_p.min()), eps_n=float(eps_n.min()))
-    D, T = len(ds), len(tasks)
-    S = int(np.asarray(chains[0].lower).shape[-1])
-    stacked = _stack_np(chains)
+    lanes = _solve_lanes(_stack_np(chains), len(ds), tasks, key, cfg, prm, chunk)
+    return _evaluation(ds, tasks, lanes, eps_p, eps_n, w_j, w_m)
+
+
+def _design_chains(ds: list[Design], num_slots: int | None, fixed_shapes: bool) -> list[Chain]:
+    """The designs' chains for the solver, with num_slots joint slots (None: SMALL_SLOTS when
+    every design has at most that many joints, else NUM_SLOTS); spheres trimmed to the most
+    any design needs unless fixed_shapes."""
+    if num_slots is None:
+        small = max(d.num_joints for d in ds) <= SMALL_SLOTS
+        num_slots = SMALL_SLOTS if small else NUM_SLOTS
+    chains = [cached_chain(d, num_slots) for d in ds]
+    if not fixed_shapes:
+        chains = trim_spheres(chains)
+    return chains
+
+
+def _solve_lanes(
+    stacked: Chain,
+    D: int,
+    tasks: Tasks,
+    key: jax.Array,
+    cfg: IKConfig,
+    prm: IKParams,
+    chunk: int,
+) -> dict[str, np.ndarray]:
+    """solve_two_stage on every lane (design d, task t), d-major, in chunks of at most `chunk`
+    lanes padded to a bucket size (chunk c uses fold_in(key, c)). Returns [D*T] arrays
+    within_limits, collision_free, pos_err, dir_err and q [D*T, S]."""
+    T = len(tasks)
+    S = int(np.asarray(stacked.lower).shape[-1])
     t_pos = np.asarray(tasks.position)
     t_dir = np.asarray(tasks.direction)
     b_lo, b_hi, b_mask = (np.asarray(x) for x in (tasks.box_lo, tasks.box_hi, tasks.box_mask))
-
     lanes_d = np.repeat(np.arange(D), T)
     lanes_t = np.tile(np.arange(T), D)
     n = D * T
-    out = {k: np.zeros(n, dtype=bool) for k in ("reached", "within_limits", "collision_free")}
+    out = {k: np.zeros(n, dtype=bool) for k in ("within_limits", "collision_free")}
     out["pos_err"] = np.zeros(n)
     out["dir_err"] = np.zeros(n)
-    q = np.zeros((n, S))
+    out["q"] = np.zeros((n, S))
     for c, start in enumerate(range(0, n, chunk)):
         idx = np.arange(start, min(n, start + chunk))
         B = _bucket(len(idx), chunk)
@@ -144,18 +166,32 @@ def evaluate(
         res = solve_two_stage(
             chain, t_pos[t_idx], t_dir[t_idx], jax.random.fold_in(key, c), boxes, cfg, prm
         )
-        k = len(idx)
-        for name in ("within_limits", "collision_free", "pos_err", "dir_err"):
-            out[name][idx] = np.asarray(getattr(res, name))[:k]
-        q[idx] = np.asarray(res.q)[:k]
+        for name in ("within_limits", "collision_free", "pos_err", "dir_err", "q"):
+            out[name][idx] = np.asarray(getattr(res, name))[: len(idx)]
+    return out
+
+
+def _evaluation(
+    ds: list[Design],
+    tasks: Tasks,
+    lanes: dict[str, np.ndarray],
+    eps_p: np.ndarray,
+    eps_n: np.ndarray,
+    w_j: float,
+    w_m: float,
+) -> Evaluation:
+    """The Evaluation of the solved lanes: reached judged per task with its own tolerances (a
+    target inside an obstacle is unreachable, whatever the arm does), scored with F."""
+    D, T = len(ds), len(tasks)
+    lanes_t = np.tile(np.arange(T), D)
     ok = (
-        (out["pos_err"] <= eps_p[lanes_t])
-        & (out["dir_err"] <= eps_n[lanes_t])
-        & out["within_limits"]
-        & out["collision_free"]
+        (lanes["pos_err"] <= eps_p[lanes_t])
+        & (lanes["dir_err"] <= eps_n[lanes_t])
+        & lanes["within_limits"]
+        & lanes["collision_free"]
     )
-    # A target inside an obstacle is unreachable, whatever the arm does.
-    inside = inside_boxes(t_pos, b_lo, b_hi, b_mask)
+    b_lo, b_hi, b_mask = (np.asarray(x) for x in (tasks.box_lo, tasks.box_hi, tasks.box_mask))
+    inside = inside_boxes(np.asarray(tasks.position), b_lo, b_hi, b_mask)
     ok &= ~inside[lanes_t]
     nj = np.array([d.num_joints for d in ds], dtype=np.float64)
     mass = np.array([d.mass for d in ds])
@@ -164,10 +200,10 @@ def evaluate(
     return Evaluation(
         designs=ds,
         reached=reached,
-        q=q.reshape(D, T, S),
-        pos_err=out["pos_err"].reshape(D, T),
-        dir_err=out["dir_err"].reshape(D, T),
-        within_limits=out["within_limits"].reshape(D, T),
-        collision_free=out["collision_free"].reshape(D, T),
+        q=lanes["q"].reshape(D, T, lanes["q"].shape[-1]),
+        pos_err=lanes["pos_err"].reshape(D, T),
+        dir_err=lanes["dir_err"].reshape(D, T),
+        within_limits=lanes["within_limits"].reshape(D, T),
+        collision_free=lanes["collision_free"].reshape(D, T),
         score=score,
     )

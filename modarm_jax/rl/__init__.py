@@ -1,6 +1,8 @@
 """Reinforcement learning: the design MDP, Q-networks, DDQN with SumTree replay, training runs."""
 
 from modarm_jax.rl import dqn, replay, sumtree
+from modarm_jax.rl.checkpoints import Checkpoint, load_checkpoint, load_params
+from modarm_jax.rl.design_env import make_design_env
 from modarm_jax.rl.env import (
     CELL_SIZE,
     GRID_LOW,
@@ -19,6 +21,7 @@ from modarm_jax.rl.env import (
     make_toy_reach_fn,
     toy_module_table,
 )
+from modarm_jax.rl.figures import plot_training
 from modarm_jax.rl.learner import (
     PAPER_CONFIG,
     PAPER_HPARAMS,
@@ -36,23 +39,19 @@ from modarm_jax.rl.learner import (
     summarize,
 )
 from modarm_jax.rl.networks import QNetwork, network_from_params
-from modarm_jax.rl.runs import (
-    ENV_IK_CONFIG,
+from modarm_jax.rl.presets import ENV_IK_CONFIG, PRESETS, hparams_for_tasks, preset
+from modarm_jax.rl.training_runs import (
     METRIC_FIELDS,
-    PRESETS,
-    Checkpoint,
+    ROUND_FIELDS,
     TrainingInterrupted,
-    greedy_designs,
-    hparams_for_tasks,
-    load_checkpoint,
-    load_params,
-    make_design_env,
-    plot_training,
-    preset,
     train_design,
 )
 
 __all__ = [
+    "Checkpoint",
+    "load_checkpoint",
+    "load_params",
+    "make_design_env",
     "GRID_SHAPE",
     "GRID_LOW",
     "CELL_SIZE",
@@ -69,6 +68,7 @@ __all__ = [
     "design_stats",
     "toy_module_table",
     "make_toy_reach_fn",
+    "plot_training",
     "jitted",
     "TrainConfig",
     "HParams",
@@ -87,17 +87,12 @@ __all__ = [
     "network_from_params",
     "PRESETS",
     "preset",
-    "make_design_env",
-    "train_design",
-    "load_checkpoint",
-    "Checkpoint",
-    "plot_training",
-    "METRIC_FIELDS",
-    "TrainingInterrupted",
-    "load_params",
     "hparams_for_tasks",
-    "greedy_designs",
     "ENV_IK_CONFIG",
+    "TrainingInterrupted",
+    "METRIC_FIELDS",
+    "ROUND_FIELDS",
+    "train_design",
     "dqn",
     "sumtree",
     "replay",

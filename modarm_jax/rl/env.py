@@ -55,9 +55,9 @@ CELL_SIZE = CELL  # [m]
 
 @struct.dataclass
 class ActionTable:
-    """Per-module arrays [M]: is_base bool, is_end_effector bool, mass [kg], num_joints int32;
-    follow: optional [M, M] bool connector rules (Library.follow_matrix: module j may be attached
-    after module i), None = every pair fits."""
+    """The environment's per-action (per-module) arrays [M]: is_base bool, is_end_effector
+    bool, mass [kg], num_joints int32; follow: optional [M, M] bool connector rules
+    (Library.follow_matrix: module j may be attached after module i), None = every pair fits."""
 
     is_base: jax.Array
     is_end_effector: jax.Array
@@ -172,6 +172,83 @@ class TaskSet:
     occupancy: jax.Array
 
 
+def _action_mask(table: ActionTable, num_slots: int, config: jax.Array) -> jax.Array:
+    """[M] bool valid actions after the -1 padded `config` [num_slots]: a base first, never a
+    second base, only modules that fit after the last (connector rules), nothing after an
+    end-effector or once every slot is filled."""
+    m = table.num_modules
+    n = jnp.sum(config >= 0)
+    last = config[jnp.clip(n - 1, 0, num_slots - 1)]
+    last_ee = (n > 0) & table.is_end_effector[jnp.clip(last, 0, m - 1)]
+    mask = jnp.where(n == 0, table.is_base, ~table.is_base)
+    if table.follow is not None:  # connector rules: only modules that fit after the last
+        mask = mask & ((n == 0) | table.follow[jnp.clip(last, 0, m - 1)])
+    return mask & ~last_ee & (n < num_slots)
+
+
+def _draw_task(
+    key: jax.Array, params: EnvParams, task_set: TaskSet | None
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """An episode's task: (target position [3] [m], unit direction [3], occupancy GRID_SHAPE
+    bool), random within the EnvParams bounds, or one of `task_set` drawn uniformly."""
+    # one uniform draw for everything (each PRNG call costs seconds of CPU compile time)
+    cells = int(np.prod(GRID_SHAPE))
+    u = jax.random.uniform(key, (5 + cells,), jnp.float32)
+    low = jnp.asarray(params.target_low, jnp.float32)
+    high = jnp.asarray(params.target_high, jnp.float32)
+    pos = low + (high - low) * u[:3]
+    # uniform on the unit sphere (Archimedes): z ~ U[-1, 1], azimuth ~ U[0, 2 pi)
+    z = 2.0 * u[3] - 1.0
+    phi = 2.0 * jnp.pi * u[4]
+    r = jnp.sqrt(jnp.maximum(1.0 - z * z, 0.0))
+    d = jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), z])
+    occ = (u[5:] < params.p_o).reshape(GRID_SHAPE)
+    occ = occ & ~cells_containing(jnp.zeros(3)) & ~cells_containing(pos)
+    if task_set is not None:
+        n_tasks = task_set.target_pos.shape[0]
+        i = jnp.minimum((u[0] * n_tasks).astype(jnp.int32), n_tasks - 1)
+        pos = task_set.target_pos[i]
+        d = task_set.target_dir[i]
+        occ = task_set.occupancy[i]
+    return pos, d, occ
+
+
+def _outcome(table: ActionTable, config, done_ee, done_fail, reached, params: EnvParams):
+    """(reward, done, N_J, M) of one env's step: F(C', T) when an end-effector was added,
+    fail_reward (minus fail_cost times the design cost) when the episode failed, else 0."""
+    nj, mass = design_stats(table, config)
+    design_reward = params.reach_reward * reached - params.w_j * nj - params.w_m * mass
+    done = done_ee | done_fail
+    cost = params.w_j * nj + params.w_m * mass
+    fail = params.fail_reward - params.fail_cost * cost
+    reward = jnp.where(done_ee, design_reward, jnp.where(done_fail, fail, 0.0))
+    return reward, done, nj, mass
+
+
+def _packed(need: jax.Array, fn: Callable, out, K: int):
+    """`out` (a pytree of [E, ...] arrays) with fn(idx [K]) written at the envs `need` [E]
+    selects, K at a time (a loop whose trip count is the number of groups needed)."""
+    E = need.shape[0]
+    order = jnp.argsort(~need, stable=True)  # the envs needing it first
+    order = jnp.concatenate([order, jnp.full(((-E) % K,), E, order.dtype)])
+    count = jnp.sum(need)
+
+    def group(i, out):
+        idx = jax.lax.dynamic_slice(order, (i * K,), (K,))
+        safe = jnp.minimum(idx, E - 1)
+        use = (i * K + jnp.arange(K)) < count
+        tgt = jnp.where(use, idx, E)  # E: dropped (padding or not needed)
+        # in a cond on `use`: with one group (E <= 4) fn's inputs do not depend on the
+        # loop index, and XLA's loop-invariant code motion moved fn (the whole reach
+        # test) in front of the loop, where it ran on every step even when the loop
+        # made no trip. (Under vmap the loop runs while any lane needs a trip.) When
+        # skipped, every target is E (dropped): any values of out's shape will do.
+        new = jax.lax.cond(jnp.any(use), fn, lambda s: jax.tree.map(lambda o: o[s], out), safe)
+        return jax.tree.map(lambda o, v: o.at[tgt].set(v, mode="drop"), out, new)
+
+    return jax.lax.fori_loop(0, (count + K - 1) // K, group, out)
+
+
 def make_env(
     table: ActionTable,
     reach_fn: ReachFn,
@@ -186,14 +263,9 @@ def make_env(
     if reach_batch_fn is None:
         reach_batch_fn = jax.vmap(reach_fn, in_axes=(0, 0, 0, 0, 0, None))
 
+    # --- phase: observe ---
     def action_mask(config: jax.Array) -> jax.Array:
-        n = jnp.sum(config >= 0)
-        last = config[jnp.clip(n - 1, 0, num_slots - 1)]
-        last_ee = (n > 0) & table.is_end_effector[jnp.clip(last, 0, m - 1)]
-        mask = jnp.where(n == 0, table.is_base, ~table.is_base)
-        if table.follow is not None:  # connector rules: only modules that fit after the last
-            mask = mask & ((n == 0) | table.follow[jnp.clip(last, 0, m - 1)])
-        return mask & ~last_ee & (n < num_slots)
+        return _action_mask(table, num_slots, config)
 
     def observe(state: EnvState) -> Obs:
         return Obs(
@@ -203,26 +275,9 @@ def make_env(
             mask=action_mask(state.config),
         )
 
+    # --- phase: reset ---
     def reset(key: jax.Array, params: EnvParams) -> tuple[Obs, EnvState]:
-        # one uniform draw for everything (each PRNG call costs seconds of CPU compile time)
-        cells = int(np.prod(GRID_SHAPE))
-        u = jax.random.uniform(key, (5 + cells,), jnp.float32)
-        low = jnp.asarray(params.target_low, jnp.float32)
-        high = jnp.asarray(params.target_high, jnp.float32)
-        pos = low + (high - low) * u[:3]
-        # uniform on the unit sphere (Archimedes): z ~ U[-1, 1], azimuth ~ U[0, 2 pi)
-        z = 2.0 * u[3] - 1.0
-        phi = 2.0 * jnp.pi * u[4]
-        r = jnp.sqrt(jnp.maximum(1.0 - z * z, 0.0))
-        d = jnp.stack([r * jnp.cos(phi), r * jnp.sin(phi), z])
-        occ = (u[5:] < params.p_o).reshape(GRID_SHAPE)
-        occ = occ & ~cells_containing(jnp.zeros(3)) & ~cells_containing(pos)
-        if task_set is not None:
-            n_tasks = task_set.target_pos.shape[0]
-            i = jnp.minimum((u[0] * n_tasks).astype(jnp.int32), n_tasks - 1)
-            pos = task_set.target_pos[i]
-            d = task_set.target_dir[i]
-            occ = task_set.occupancy[i]
+        pos, d, occ = _draw_task(key, params, task_set)
         state = EnvState(
             config=jnp.full((num_slots,), -1, jnp.int32),
             target_pos=pos,
@@ -232,8 +287,9 @@ def make_env(
         )
         return observe(state), state
 
+    # --- phase: step (one env) ---
     def _advance(state: EnvState, action: jax.Array):
-        """Append `action`: (config', valid, is_ee, done_ee, done_fail) for one env."""
+        """Append `action`: (config', valid, done_ee, done_fail) for one env."""
         action = jnp.asarray(action, jnp.int32)
         valid = action_mask(state.config)[jnp.clip(action, 0, m - 1)] & (action >= 0) & (action < m)
         a = jnp.clip(action, 0, m - 1)
@@ -247,12 +303,7 @@ def make_env(
     def _finish(state, config, valid, done_ee, done_fail, reached, reset_state, params):
         """Reward, automatic reset (to `reset_state`) and info for one env, given the reach
         flag."""
-        nj, mass = design_stats(table, config)
-        design_reward = params.reach_reward * reached - params.w_j * nj - params.w_m * mass
-        done = done_ee | done_fail
-        cost = params.w_j * nj + params.w_m * mass
-        fail = params.fail_reward - params.fail_cost * cost
-        reward = jnp.where(done_ee, design_reward, jnp.where(done_fail, fail, 0.0))
+        reward, done, nj, mass = _outcome(table, config, done_ee, done_fail, reached, params)
         next_state = state.replace(config=config, num_modules=state.num_modules + 1)
         new_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, next_state)
         info = {
@@ -274,6 +325,7 @@ def make_env(
         _, reset_state = reset(k_reset, params)
         return _finish(state, config, valid, done_ee, done_fail, reached, reset_state, params)
 
+    # --- phase: step (a batch of envs) ---
     def step_batch(keys: jax.Array, states: EnvState, actions: jax.Array, params: EnvParams):
         """`step` over a batch [E] of envs (same results as vmap(step)), but the reach test runs
         only for the envs that just added an end-effector, and the reset only for the envs
@@ -287,29 +339,6 @@ def make_env(
         k_reach, k_reset = kr[:, 0], kr[:, 1]
         config, valid, done_ee, done_fail = jax.vmap(_advance)(states, actions)
 
-        def packed(need: jax.Array, fn: Callable, out):
-            """out with fn(idx [K]) written at the envs `need` selects, K at a time."""
-            order = jnp.argsort(~need, stable=True)  # the envs needing it first
-            order = jnp.concatenate([order, jnp.full(((-E) % K,), E, order.dtype)])
-            count = jnp.sum(need)
-
-            def group(i, out):
-                idx = jax.lax.dynamic_slice(order, (i * K,), (K,))
-                safe = jnp.minimum(idx, E - 1)
-                use = (i * K + jnp.arange(K)) < count
-                tgt = jnp.where(use, idx, E)  # E: dropped (padding or not needed)
-                # in a cond on `use`: with one group (E <= 4) fn's inputs do not depend on the
-                # loop index, and XLA's loop-invariant code motion moved fn (the whole reach
-                # test) in front of the loop, where it ran on every step even when the loop
-                # made no trip. (Under vmap the loop runs while any lane needs a trip.) When
-                # skipped, every target is E (dropped): any values of out's shape will do.
-                new = jax.lax.cond(
-                    jnp.any(use), fn, lambda s: jax.tree.map(lambda o: o[s], out), safe
-                )
-                return jax.tree.map(lambda o, v: o.at[tgt].set(v, mode="drop"), out, new)
-
-            return jax.lax.fori_loop(0, (count + K - 1) // K, group, out)
-
         def reach_group(idx):
             return reach_batch_fn(
                 k_reach[idx], config[idx], states.target_pos[idx], states.target_dir[idx],
@@ -319,8 +348,8 @@ def make_env(
         def reset_group(idx):
             return jax.vmap(reset, in_axes=(0, None))(k_reset[idx], params)[1]
 
-        reached = packed(done_ee, reach_group, jnp.zeros((E,), jnp.bool_))
-        reset_states = packed(done_ee | done_fail, reset_group, states)  # used where done
+        reached = _packed(done_ee, reach_group, jnp.zeros((E,), jnp.bool_), K)
+        reset_states = _packed(done_ee | done_fail, reset_group, states, K)  # used where done
         return jax.vmap(_finish, in_axes=(0, 0, 0, 0, 0, 0, 0, None))(
             states, config, valid, done_ee, done_fail, reached, reset_states, params
         )

@@ -27,7 +27,16 @@ from flax import struct
 
 from modarm_jax.rl import dqn as dqn
 from modarm_jax.rl import replay as replay
-from modarm_jax.rl.env import ActionTable, Env, EnvParams, EnvState, Obs, make_env
+from modarm_jax.rl.env import (
+    ActionTable,
+    Env,
+    EnvParams,
+    EnvState,
+    Obs,
+    make_env,
+    make_toy_reach_fn,
+    toy_module_table,
+)
 from modarm_jax.rl.networks import QNetwork, network_from_params
 
 __all__ = [
@@ -132,10 +141,25 @@ def epsilon(hp: HParams, step: jax.Array) -> jax.Array:
 
 @functools.cache
 def _default_env() -> Env:
-    from modarm_jax.rl.env import make_toy_reach_fn, toy_module_table
-
+    """The toy library's environment with the toy reach test (make_train_fns' default)."""
     table, lengths = toy_module_table()
     return make_env(table, make_toy_reach_fn(table, lengths))
+
+
+def _iteration_metrics(loss, learned, q, mask, max_q_batch, done, reward, success, eps) -> dict:
+    """One iteration's metrics: the mean loss and batch max Q of its gradient steps, whether it
+    learned, the mean max Q over valid actions of the acting envs, the number of episodes that
+    ended, the sum of their returns and their successes, and epsilon."""
+    return {
+        "loss": loss,
+        "learned": learned,
+        "max_q": jnp.mean(dqn.masked_max(q, mask)),
+        "max_q_batch": max_q_batch,
+        "episodes": jnp.sum(done),
+        "return_sum": jnp.sum(jnp.where(done, reward, 0.0)),
+        "successes": jnp.sum(success),
+        "epsilon": eps,
+    }
 
 
 def make_train_fns(config: TrainConfig, env: Env | None = None) -> TrainFns:
@@ -146,12 +170,14 @@ def make_train_fns(config: TrainConfig, env: Env | None = None) -> TrainFns:
     example = replay.transition_example(env.num_slots, env.grid_shape)
     E, B = config.num_envs, config.batch_size
 
+    # --- phase: network and optimiser ---
     def q_apply(params, obs: Obs) -> jax.Array:
         return net.apply(params, obs.config, obs.task, obs.occupancy)
 
     def optimizer(hp: HParams):
         return dqn.make_optimizer(hp.learning_rate, config.max_grad_norm)
 
+    # --- phase: init ---
     def init(key: jax.Array, hp: HParams) -> TrainState:
         k_net, k_env, key = jax.random.split(key, 3)
         obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_env, E), hp.env)
@@ -168,6 +194,7 @@ def make_train_fns(config: TrainConfig, env: Env | None = None) -> TrainFns:
             step=jnp.zeros((), jnp.int32),
         )
 
+    # --- phase: learn (gradient steps on replayed batches) ---
     def learn(params, target_params, opt_state, rep, key, hp: HParams, active):
         """`updates_per_iteration` gradient steps; where `active` is False they are computed
         and then dropped. Only the read of the sampled items sits in a lax.cond: passing the
@@ -203,6 +230,7 @@ def make_train_fns(config: TrainConfig, env: Env | None = None) -> TrainFns:
             jnp.where(active, jnp.mean(loss), zero), jnp.where(active, jnp.mean(max_q), zero),
         )  # fmt: skip
 
+    # --- phase: iteration (act in every env, store, learn, sync the target) ---
     def iteration(state: TrainState, hp: HParams) -> tuple[TrainState, dict]:
         # few PRNG calls: each one costs ~0.5 s of XLA compile time on CPU
         key, k_act, k_step, k_learn = jax.random.split(state.key, 4)
@@ -236,18 +264,12 @@ def make_train_fns(config: TrainConfig, env: Env | None = None) -> TrainFns:
             key=key,
             step=step,
         )
-        metrics = {
-            "loss": loss,
-            "learned": can_learn,
-            "max_q": jnp.mean(dqn.masked_max(q, obs.mask)),
-            "max_q_batch": max_q_batch,
-            "episodes": jnp.sum(done),
-            "return_sum": jnp.sum(jnp.where(done, reward, 0.0)),
-            "successes": jnp.sum(info["success"]),
-            "epsilon": eps,
-        }
+        metrics = _iteration_metrics(
+            loss, can_learn, q, obs.mask, max_q_batch, done, reward, info["success"], eps
+        )
         return new_state, metrics
 
+    # --- phase: loop ---
     def run(state: TrainState, hp: HParams, length: int) -> tuple[TrainState, dict]:
         return jax.lax.scan(lambda s, _: iteration(s, hp), state, None, length=length)
 
@@ -279,10 +301,10 @@ def summarize(metrics: dict) -> dict:
 
 
 def compiler_options() -> dict | None:
-    """XLA options for the training programs: on CPU, LLVM at -O1 (the default is -O3). The
-    loop's hundreds of small kernels cost their launch, not their code, so -O1 runs them as
-    fast and compiles them faster (README, "What changed in session 6"); the training state
-    comes out bitwise the same (metrics' means may differ in the last bit)."""
+    """XLA options for the training programs: on CPU, LLVM at -O1 instead of the default -O3
+    (None elsewhere). The loop's many small kernels cost their launch rather than their code,
+    so -O1 runs them as fast and compiles them faster; the training state comes out bitwise the
+    same as with -O3 (metric means may differ in the last bit)."""
     if jax.default_backend() != "cpu":
         return None
     return {"xla_backend_optimization_level": 1}
@@ -290,7 +312,10 @@ def compiler_options() -> dict | None:
 
 @functools.lru_cache(maxsize=8)
 def jitted(config: TrainConfig, env: Env) -> tuple[Callable, Callable]:
-    """Jitted (init, run) per (config, env identity), so repeated drivers reuse compilations."""
+    """The jitted (init, run) of make_train_fns(config, env), compiled with compiler_options():
+    init(key, hp) -> TrainState; run(state, hp, length) -> (state, metrics [length]), with
+    `length` static and `state` donated (its buffers are reused for the result). Cached per
+    (config, env identity), so repeated drivers and load_checkpoint reuse the compilations."""
     fns = make_train_fns(config, env)
     opts = compiler_options()
     return (
@@ -310,8 +335,9 @@ def run_training(
 ) -> tuple[TrainState, list[dict]]:
     """Host driver: run `config.num_iterations` iterations in jitted chunks of `chunk_size`
     (the last one may be shorter), with a tqdm bar. After each chunk, callback(chunk_index,
-    state, summary, metrics) is called (metrics: per-iteration numpy arrays of the chunk) (e.g. to checkpoint; the state is donated to the next chunk, so
-    copy what you keep with jax.device_get). Pass `state` to resume; its `step` is respected.
+    state, summary, metrics) is called (metrics: per-iteration numpy arrays of the chunk), e.g.
+    to checkpoint; the state is donated to the next chunk, so copy what you keep with
+    jax.device_get. Pass `state` to resume; its `step` is respected.
     Returns (final state, list of per-chunk summaries incl. "steps" and "steps_per_s")."""
     from tqdm.auto import tqdm
 

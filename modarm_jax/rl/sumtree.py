@@ -171,9 +171,9 @@ def add(state: SumTreeState, priorities: jax.Array) -> tuple[SumTreeState, jax.A
 def _descend(nodes: jax.Array, capacity: int, values: jax.Array):
     """(slots [B] reached by prefix-sum values [B], their priorities [B], the total); never
     enters a zero-sum subtree. The total is the root recomputed from its children in the
-    descent's first step (exactly the stored root). Everything the caller needs from the tree comes out of the descent's
-    own reads: a separate read of `nodes` that no later write depends on makes XLA:CPU copy
-    the whole tree before the next priority update."""
+    descent's first step (exactly the stored root). Everything the caller needs from the tree
+    comes out of the descent's own reads: a separate read of `nodes` that no later write
+    depends on makes XLA:CPU copy the whole tree before the next priority update."""
     _, offsets = layout(capacity)
     B = values.shape[0]
     node = jnp.zeros((B,), jnp.int32)

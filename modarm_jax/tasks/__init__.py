@@ -1,45 +1,41 @@
 """Tasks: target poses with tolerances among obstacle boxes; task files and sampling."""
 
-from modarm_jax.tasks.core import (
+from modarm_jax.tasks.obstacles import (
     BASE_KEEPOUT,
     BOX_BUCKETS,
     CELL,
     GRID_SHAPE,
-    TARGET_HI,
-    TARGET_LO,
     TASK_SPACE_HI,
     TASK_SPACE_LO,
-    Tasks,
     box_bucket,
     grid_to_boxes,
     inside_boxes,
-    load_tasks,
-    make_tasks,
     pad_box_arrays,
     pad_boxes,
-    sample_tasks,
     tasks_occupancy,
-    tasks_to_json,
 )
+from modarm_jax.tasks.sampling import TARGET_HI, TARGET_LO, sample_tasks
+from modarm_jax.tasks.task_files import load_tasks, tasks_to_json
+from modarm_jax.tasks.task_set import Tasks, make_tasks
 
 __all__ = [
+    "TASK_SPACE_LO",
+    "TASK_SPACE_HI",
+    "CELL",
+    "GRID_SHAPE",
+    "BASE_KEEPOUT",
     "BOX_BUCKETS",
     "box_bucket",
     "pad_box_arrays",
     "pad_boxes",
     "inside_boxes",
-    "Tasks",
-    "make_tasks",
-    "load_tasks",
-    "sample_tasks",
     "grid_to_boxes",
     "tasks_occupancy",
-    "tasks_to_json",
-    "TASK_SPACE_LO",
-    "TASK_SPACE_HI",
-    "CELL",
-    "GRID_SHAPE",
+    "sample_tasks",
     "TARGET_LO",
     "TARGET_HI",
-    "BASE_KEEPOUT",
+    "load_tasks",
+    "tasks_to_json",
+    "Tasks",
+    "make_tasks",
 ]

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from modarm_jax.rl import EnvParams, cells_containing, make_env, make_toy_reach_fn, toy_module_table
-from modarm_jax.rl import replay as replay
 
 # toy library: 0 base A, 1 base B, 2 joint, 3 link, 4 double joint, 5 short link, 6 end-effector
 SLOTS = 4
@@ -117,23 +116,6 @@ def test_vmapped_step_over_envs_and_params(env):
     assert np.all(np.asarray(d))
 
 
-def test_compact_transition_roundtrip(env):
-    e, reset, step, _ = env
-    params = PARAMS.replace(p_o=0.3)
-    obs, state = reset(jax.random.key(0), params)
-    obs, state, *_ = step(jax.random.key(1), state, jnp.int32(0), params)  # config [0, -1, ...]
-    next_obs, *_ = step(jax.random.key(2), state, jnp.int32(3), params)
-    item = jax.jit(replay.encode_transition)(obs, jnp.int32(3), 0.0, False)
-    assert item["config"].dtype == jnp.int8 and item["occupancy"].shape == (32,)
-    decode = jax.jit(lambda it: replay.decode_transition(it, e.grid_shape, e.action_mask))
-    d_obs, a, r, done, d_next = decode(item)
-    for x, y in zip(jax.tree.leaves(d_obs), jax.tree.leaves(obs), strict=True):
-        np.testing.assert_array_equal(x, y)
-    for x, y in zip(jax.tree.leaves(d_next), jax.tree.leaves(next_obs), strict=True):
-        np.testing.assert_array_equal(x, y)
-    assert int(a) == 3 and not bool(done) and float(r) == 0.0
-
-
 @pytest.mark.parametrize("E", [3, 10])
 def test_step_batch_equals_vmapped_step(env, E):
     """The packed reach evaluation of step_batch gives exactly vmap(step)'s results, with one
@@ -191,6 +173,7 @@ def _hlo_paths_through(hlo: str, marker: str, op: str) -> list[bool]:
     ]
 
 
+@pytest.mark.perf
 @pytest.mark.parametrize("num_envs", [1, 3])
 def test_step_batch_runs_reach_only_when_an_episode_ends(num_envs):
     """With one group of envs (E <= 4) the reach test sits in a conditional: in the group

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
-from modarm_jax.rl import sumtree as sumtree
+from modarm_jax.rl import sumtree
 
 CAPS = (5, 40)  # one and two levels above the leaves, partly filled blocks (1: tested separately)
 BATCH = 4  # one batch size everywhere, so each capacity compiles once

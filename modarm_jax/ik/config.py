@@ -1,0 +1,79 @@
+"""The solver's settings and result types: static IKConfig, numeric IKParams, Boxes, IKResult."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+from flax import struct
+
+__all__ = ["IKConfig", "IKParams", "Boxes", "IKResult"]
+
+
+@dataclasses.dataclass(frozen=True)
+class IKConfig:
+    """Static settings that shape the compiled program (hashable; a jit static argument).
+
+    iterations: DLS iterations per lane (rounded up to a multiple of reseed_every); restarts:
+    parallel starts per target; reseed_every: lanes that are neither a valid solution nor still
+    converging inside the limits get a fresh start every this many iterations (0: never).
+    stage2_*: used by solve_two_stage for the targets the first stage failed. floor: the plane
+    z = 0 is an obstacle for every collision sphere moved by a joint. collision_candidates:
+    per target, only the this many restarts with the smallest task error inside the limits
+    get the (costly) collision check; a target is reported unreached when all of them collide
+    even if a worse restart was free. 0 (or >= restarts) checks every restart.
+    """
+
+    iterations: int = 96
+    restarts: int = 1
+    reseed_every: int = 6
+    stage2_restarts: int = 8
+    stage2_iterations: int = 48
+    stage2_min_batch: int = 64
+    floor: bool = True
+    collision_candidates: int = 2
+
+
+@struct.dataclass
+class IKParams:
+    """Numeric solver settings (a pytree of floats; vmappable).
+
+    damping: lambda^2 added to J J^T [m^2]; eps_p [m], eps_n (1 - n.n_ee): success tolerances;
+    max_step: per-joint step clip per iteration [rad]; null_gain: pull toward mid-range in the
+    null space [1/iteration], scaled by clip((active joints - 6) / 6, 0, 1); dir_weight: weight
+    of the direction rows relative to metres [m]; max_err: the task error's norm is clamped to
+    this per iteration (trust region) [m]; keep_p [m], keep_n: at a re-seed check, lanes within
+    these errors and inside the limits keep converging instead of restarting.
+    """
+
+    damping: float | jax.Array = 2e-3
+    eps_p: float | jax.Array = 0.1
+    eps_n: float | jax.Array = 0.1
+    max_step: float | jax.Array = 1.5
+    null_gain: float | jax.Array = 0.1
+    dir_weight: float | jax.Array = 0.3
+    max_err: float | jax.Array = 0.4
+    keep_p: float | jax.Array = 0.2
+    keep_n: float | jax.Array = 0.2
+
+
+@struct.dataclass
+class Boxes:
+    """Axis-aligned obstacle boxes: lo, hi [..., K, 3] [m]; mask [..., K] bool (False = padding)."""
+
+    lo: jax.Array
+    hi: jax.Array
+    mask: jax.Array
+
+
+@struct.dataclass
+class IKResult:
+    """Best solution per target: q [B,S] [rad], pos_err [B] [m], dir_err [B] (1 - n.n_ee),
+    within_limits, collision_free, reached [B] bool (all criteria met)."""
+
+    q: jax.Array
+    pos_err: jax.Array
+    dir_err: jax.Array
+    within_limits: jax.Array
+    collision_free: jax.Array
+    reached: jax.Array

@@ -1,0 +1,259 @@
+"""The solver's driver: `solve` (batched DLS with restarts and re-seeding, then the collision
+check of the best candidates and the pick of the best restart per target) and `solve_two_stage`
+(a second, wider solve of the targets the first one failed).
+
+Iterates are unclamped and wrapped to within pi of each joint's mid-range; lanes that are not
+yet a valid solution are re-seeded every `reseed_every` iterations, and the limits are checked
+at the end.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from modarm_jax.host import tree_take
+from modarm_jax.ik.collision import Grid, free_given_centres, lanes_sphere_centres
+from modarm_jax.ik.config import Boxes, IKConfig, IKParams, IKResult
+from modarm_jax.ik.fastmath import fused_outputs
+from modarm_jax.ik.kernel import (
+    as_f32_chain,
+    dls_step,
+    pack_chain,
+    pack_targets,
+    reseed,
+    seed,
+    soa_errors,
+    unpack_chain,
+    unpack_targets,
+)
+from modarm_jax.kinematics import Chain
+
+__all__ = ["solve", "solve_two_stage", "stage2_improves"]
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def solve(
+    chain: Chain,
+    target_pos: jax.Array,
+    target_dir: jax.Array,
+    key: jax.Array,
+    boxes: Boxes | None = None,
+    config: IKConfig = IKConfig(),  # noqa: B008 (frozen, hashable)
+    params: IKParams = IKParams(),  # noqa: B008
+) -> IKResult:
+    """Solve B position + tool-direction targets by batched DLS with restarts (jittable).
+
+    chain: one unbatched Chain shared by all targets, or a Chain with leading axis B.
+    target_pos [B,3] [m], target_dir [B,3] (normalised here); key: PRNG key for the starts,
+    or one key per target ([B] typed keys or [B,2] raw): then target b gets exactly the starts a
+    one-target solve with key b would get, so batching envs does not change their answers.
+    boxes: None, shared Boxes [K], or per-target Boxes [B,K]; or a Grid (shared [nx,ny,nz] or
+    per-target [B,nx,ny,nz]). Returns the best restart per target.
+    """
+    chain, boxes, target_pos, target_dir = _solver_inputs(chain, boxes, target_pos, target_dir)
+    B = target_pos.shape[0]
+    S = chain.num_slots
+    R = config.restarts
+    # the loop bodies unpack P, T and u0 themselves (see pack_chain)
+    P = pack_chain(chain)
+    T = pack_targets(target_pos, target_dir)
+    u0 = _start_fractions(key, S, R, B)
+    q_lanes, pe2, dir_err, within = _iterate(P, T, u0, config, params)
+    pos_err = jnp.sqrt(pe2)
+    err = jnp.maximum(pos_err / params.eps_p, dir_err / params.eps_n)
+    lanes = (q_lanes, pos_err, dir_err, within, err)
+    C = config.collision_candidates
+    if (boxes is not None or config.floor) and 0 < C < R:
+        lanes = _collision_candidates(lanes, C, params)
+    free = _lanes_free(chain, P, lanes[0], boxes, config.floor)
+    return _best_restart(*lanes, free, params)
+
+
+def _solver_inputs(chain: Chain, boxes, target_pos, target_dir):
+    """The solver's dtypes: a float32 chain, float32 boxes with a bool mask (or a bool grid),
+    float32 targets with unit directions."""
+    chain = as_f32_chain(chain)
+    if isinstance(boxes, Grid):
+        boxes = boxes.replace(occupancy=jnp.asarray(boxes.occupancy, bool))
+    elif boxes is not None:
+        boxes = Boxes(
+            jnp.asarray(boxes.lo, jnp.float32),
+            jnp.asarray(boxes.hi, jnp.float32),
+            jnp.asarray(boxes.mask, bool),
+        )
+    target_pos = jnp.asarray(target_pos, jnp.float32)
+    target_dir = jnp.asarray(target_dir, jnp.float32)
+    target_dir = target_dir / jnp.maximum(
+        jnp.linalg.norm(target_dir, axis=-1, keepdims=True), 1e-12
+    )
+    return chain, boxes, target_pos, target_dir
+
+
+def _start_fractions(key: jax.Array, S: int, R: int, B: int) -> jax.Array:
+    """Uniform fractions u0 [S, R, B] of each joint's range for the starts: from one key, or
+    from one key per target (target b gets what a one-target call with key b would get)."""
+    key = jnp.asarray(key)
+    typed = jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)
+    if key.ndim == (1 if typed else 2):  # per-target keys
+        u0 = jax.vmap(lambda k: jax.random.uniform(k, (S, R, 1), jnp.float32))(key)
+        return jnp.moveaxis(u0[..., 0], 0, -1)  # [S, R, B]
+    return jax.random.uniform(key, (S, R, B), jnp.float32)
+
+
+def _iterate(P: jax.Array, T: jax.Array, u0: jax.Array, config: IKConfig, params: IKParams):
+    """The DLS iterations of every lane from the starts u0 [S, R, B] of the packed chain P and
+    targets T: q_lanes [R, B, S] [rad], squared position error [R, B] [m^2], direction error
+    [R, B] and within-limits flag [R, B] of the final iterate."""
+    S, R, B = u0.shape
+    c, t = unpack_chain(P, S), unpack_targets(T)
+    if S == 0:  # a fixed tool: only the check
+        pe2, dir_err, within = (jnp.broadcast_to(x, (R, B)) for x in soa_errors((), c, t))
+        return jnp.zeros((R, B, 0), jnp.float32), pe2, dir_err, within
+    # q is carried as one [S, R, B] array: a loop body of a few thunks runs sequentially
+    # (XLA:CPU's thunk executor otherwise schedules the 15 per-slot copies of a tuple
+    # carry as a task graph, ~10 us per DLS iteration)
+    Q = jnp.stack(fused_outputs(*(seed(u0[k], c, k) for k in range(S))))
+    # Rounds of `every` fused DLS steps, each followed by one fused check + re-seed kernel
+    # (a no-op in the last round) that also returns the errors of the final q.
+    every = config.reseed_every if config.reseed_every > 0 else config.iterations
+    rounds = -(-config.iterations // every)  # iterations rounded up to whole rounds
+
+    def dls_body(i, Q):
+        q = tuple(Q[k] for k in range(S))
+        return jnp.stack(dls_step(q, unpack_chain(P, S), unpack_targets(T), params))
+
+    def round_body(rnd, carry):
+        Q = jax.lax.fori_loop(0, every, dls_body, carry[0])
+        rnd = rnd + 1
+        c, t = unpack_chain(P, S), unpack_targets(T)
+        q = tuple(Q[k] for k in range(S))
+        u = tuple(u0[k] for k in range(S))
+        out = reseed(q, c, t, params, u, rnd.astype(jnp.float32), rnd == rounds)
+        return (jnp.stack(out[:S]), *out[S:])
+
+    zeros = jnp.zeros((R, B), jnp.float32)
+    Q, pe2, dir_err, within = jax.lax.fori_loop(0, rounds, round_body, (Q, zeros, zeros, zeros))
+    return jnp.moveaxis(Q, 0, -1), pe2, dir_err, within > 0.5  # q_lanes [R, B, S]
+
+
+def _collision_candidates(lanes: tuple, C: int, params: IKParams) -> tuple:
+    """The C restarts per target that get the collision check, of the lanes (q_lanes, pos_err,
+    dir_err, within, err) [R, B, ...]: the first C restarts (in restart order, so that float
+    rounding cannot reorder equally good ones) meeting the tolerances inside the limits, then
+    the ones with the smallest error inside the limits, then the rest."""
+    _, pos_err, dir_err, within, err = lanes
+    R, B = pos_err.shape
+    tol_ok = (pos_err <= params.eps_p) & (dir_err <= params.eps_n) & within
+    order = jnp.arange(R, dtype=jnp.float32)[:, None]
+    rank = jnp.where(tol_ok, order, jnp.where(within, 1e3 + err, 1e9 + err))
+    cand = jnp.sort(jnp.argsort(rank, axis=0)[:C], axis=0)  # [C, B], restart order
+
+    def take(x):
+        return jnp.take_along_axis(x, cand.reshape(C, B, *([1] * (x.ndim - 2))), axis=0)
+
+    return tuple(take(x) for x in lanes)
+
+
+def _lanes_free(
+    chain: Chain, P: jax.Array, q_lanes: jax.Array, boxes: Boxes | Grid | None, floor: bool
+) -> jax.Array:
+    """Collision-free flags [R, B] of the lanes q_lanes [R, B, S] (obstacles and floor)."""
+    R, B = q_lanes.shape[:2]
+    if boxes is None and not floor:
+        return jnp.ones((R, B), bool)
+    if boxes is None:
+        box_axis = None
+    elif isinstance(boxes, Grid):
+        box_axis = None if boxes.occupancy.ndim == 3 else 0
+    else:
+        box_axis = None if boxes.mask.ndim == 1 else 0
+    chain_axis = 0 if chain.lower.ndim == 2 else None
+
+    centres = lanes_sphere_centres(chain, P, q_lanes)  # [R, B, P, 3]
+
+    def lane_free(ct, rad, slot, bx):
+        return free_given_centres(ct, rad, slot, bx, floor)
+
+    f = jax.vmap(lane_free, in_axes=(0, chain_axis, chain_axis, box_axis))  # over targets
+    f = jax.vmap(f, in_axes=(0, None, None, None))  # over restarts
+    return f(centres, chain.sphere_radius, chain.sphere_slot, boxes)
+
+
+def _best_restart(q_lanes, pos_err, dir_err, within, err, free, params: IKParams) -> IKResult:
+    """The best restart per target: a valid one if any, else the smallest error, preferring
+    lanes inside the limits and collision-free."""
+    ok = (pos_err <= params.eps_p) & (dir_err <= params.eps_n) & within & free
+    score = jnp.where(ok, -1.0, err + jnp.where(within & free, 0.0, 1e6))
+    best = jnp.argmin(score, axis=0)  # [B]
+
+    def pick(x):
+        return jnp.take_along_axis(x, best[None, :, *([None] * (x.ndim - 2))], axis=0)[0]
+
+    return IKResult(
+        q=pick(q_lanes),
+        pos_err=pick(pos_err),
+        dir_err=pick(dir_err),
+        within_limits=pick(within),
+        collision_free=pick(free),
+        reached=pick(ok),
+    )
+
+
+def stage2_improves(first, second, eps_p, eps_n) -> np.ndarray:
+    """Which lanes the second stage's result replaces (host side): those it reached, or where its
+    error max(pos_err / eps_p, dir_err / eps_n) is smaller than the first stage's. `first` and
+    `second` carry reached, pos_err and dir_err arrays of the same lanes."""
+
+    def err(r):
+        return np.maximum(np.asarray(r.pos_err) / eps_p, np.asarray(r.dir_err) / eps_n)
+
+    eps_p, eps_n = np.asarray(eps_p), np.asarray(eps_n)
+    return np.asarray(second.reached) | (err(second) < err(first))
+
+
+def solve_two_stage(
+    chain: Chain,
+    target_pos: jax.Array,
+    target_dir: jax.Array,
+    key: jax.Array,
+    boxes: Boxes | None = None,
+    config: IKConfig = IKConfig(),  # noqa: B008
+    params: IKParams = IKParams(),  # noqa: B008
+) -> IKResult:
+    """`solve`, then re-solve the failed targets with config.stage2_restarts starts (host-side).
+
+    The failures are padded to a power-of-two batch (at least config.stage2_min_batch) so that
+    repeated calls reuse a few compiled shapes. Returns numpy-backed arrays.
+    """
+    k1, k2 = jax.random.split(key)
+    res = jax.device_get(solve(chain, target_pos, target_dir, k1, boxes, config, params))
+    fail = np.flatnonzero(~np.asarray(res.reached))
+    if fail.size == 0:
+        return res
+    m = max(config.stage2_min_batch, 1 << int(np.ceil(np.log2(fail.size))))
+    idx = np.concatenate([fail, np.full(m - fail.size, fail[0])])
+    per_target = np.ndim(chain.lower) == 2
+    ch2 = tree_take(chain, idx) if per_target else chain
+    bx2 = None
+    if boxes is not None:
+        bx2 = tree_take(boxes, idx) if np.ndim(boxes.mask) == 2 else boxes
+    cfg2 = dataclasses.replace(
+        config, restarts=config.stage2_restarts, iterations=config.stage2_iterations
+    )
+    tp, td = np.asarray(target_pos)[idx], np.asarray(target_dir)[idx]
+    res2 = jax.device_get(solve(ch2, tp, td, k2, bx2, cfg2, params))
+    res2 = tree_take(res2, slice(0, fail.size))
+
+    better = stage2_improves(tree_take(res, fail), res2, params.eps_p, params.eps_n)
+
+    def merge(a, b):
+        a = np.array(a)
+        a[fail[better]] = np.asarray(b)[better]
+        return a
+
+    return jax.tree.map(merge, res, res2)

@@ -1,0 +1,66 @@
+"""Collision checks inside solve (boxes, masks, shared and per-target chains) and the solver's
+sphere centres against the readable kinematics."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from modarm_jax.compiler import compile_chain
+from modarm_jax.ik import Boxes, IKConfig, as_f32_chain, lanes_sphere_centres, pack_chain, solve
+from modarm_jax.kinematics import sphere_centres
+
+NOFLOOR = IKConfig(floor=False)  # the synthetic chains have no floor
+
+
+def _per_target(tree, m):
+    return jax.tree.map(lambda x: np.broadcast_to(np.asarray(x), (m, *np.shape(x))), tree)
+
+
+def test_collisions(chain6_spheres):
+    ch, p, n = chain6_spheres
+    m = len(p)
+    # a box enclosing every target: every solution collides
+    enclosing = Boxes(lo=p[:, None, :] - 0.05, hi=p[:, None, :] + 0.05, mask=np.ones((m, 1), bool))
+    r = solve(ch, p, n, jax.random.key(6), boxes=enclosing, config=NOFLOOR)
+    assert not np.any(r.reached) and not np.any(r.collision_free)
+    assert np.mean(np.asarray(r.pos_err) < 0.1) > 0.9  # it did converge, but into the box
+    # a box around the whole workspace except the base (same shapes: no recompilation)
+    big = Boxes(
+        lo=np.array([[-3.0, -3.0, 0.2]]), hi=np.array([[3.0, 3.0, 3.0]]), mask=np.ones(1, bool)
+    )
+    r = solve(ch, p, n, jax.random.key(6), boxes=_per_target(big, m), config=NOFLOOR)
+    assert not np.any(r.reached) and not np.any(r.collision_free)
+    off = _per_target(big.replace(mask=np.zeros(1, bool)), m)
+    r_off = solve(ch, p, n, jax.random.key(6), boxes=off, config=NOFLOOR)
+    r_none = solve(ch, p, n, jax.random.key(6), config=NOFLOOR)
+    assert np.array_equal(r_off.reached, r_none.reached) and np.all(r_off.collision_free)
+    np.testing.assert_array_equal(r_off.q, r_none.q)
+    # per-target chains give the same answers as the shared chain
+    box = Boxes(
+        lo=np.array([[0.3, 0.3, 0.0]]), hi=np.array([[0.6, 0.6, 0.4]]), mask=np.ones(1, bool)
+    )
+    shared = solve(ch, p, n, jax.random.key(8), boxes=_per_target(box, m))
+    batched = solve(_per_target(ch, m), p, n, jax.random.key(8), boxes=_per_target(box, m))
+    np.testing.assert_allclose(shared.q, batched.q, atol=1e-4)
+    assert np.array_equal(shared.reached, batched.reached)
+    assert np.array_equal(shared.collision_free, batched.collision_free)
+    assert 0 < np.sum(shared.reached) and np.sum(shared.collision_free) < m + 1
+
+
+def test_lane_sphere_centres_match_the_readable_kinematics(library):
+    """The solver's sphere centres (packed chain, scan over the slots, polynomial sin/cos)
+    equal kinematics.sphere_centres for a shared chain and for one chain per target."""
+    long = ["base_pedestal", "shoulder", "bend_90", "elbow", "link_350", "wrist", "gripper"]
+    short = ["base_flange", "shoulder", "link_100", "gripper"]
+    chains = [as_f32_chain(compile_chain(library.design(n), num_slots=8)) for n in (long, short)]
+    rng = np.random.default_rng(0)
+    q = jnp.asarray(rng.uniform(-3, 3, (2, 2, 8)), jnp.float32)  # [C, B, S]
+    ref = jax.vmap(jax.vmap(sphere_centres, (None, 0)), (None, 0))
+    got = lanes_sphere_centres(chains[0], pack_chain(chains[0]), q)
+    np.testing.assert_allclose(got, ref(chains[0], q), atol=2e-5)
+    both = jax.tree.map(lambda *x: jnp.stack(x), *chains)  # per target
+    got = lanes_sphere_centres(both, pack_chain(both), q)
+    want = jax.vmap(jax.vmap(sphere_centres, (0, 0)), (None, 0))(both, q)
+    np.testing.assert_allclose(got, want, atol=2e-5)

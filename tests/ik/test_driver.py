@@ -1,0 +1,91 @@
+"""solve and solve_two_stage: FK targets reached, unreachable ones never, no NaN at
+singularities or without joints, no recompilation, the second stage fixes failures."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from modarm_jax.ik import IKConfig, IKParams, solve, solve_two_stage
+from modarm_jax.kinematics import fk, reference_6dof, serial_chain
+
+B = 1024  # one batch shape for the 15-slot solver tests, so they share one compilation
+STRICT = IKParams(eps_p=0.01, eps_n=0.01)
+
+
+@pytest.fixture(scope="module")
+def chain15():
+    return reference_6dof()
+
+
+@pytest.fixture(scope="module")
+def targets15(chain15, fk_targets):
+    return fk_targets(chain15, B, seed=0)
+
+
+@pytest.fixture(scope="module")
+def solved15(chain15, targets15):
+    p, n, _ = targets15
+    return solve(chain15, p, n, jax.random.key(0))
+
+
+def test_fk_targets_reached(chain15, targets15, solved15, task_err):
+    p, n, _ = targets15
+    r = solved15
+    assert r.q.shape == (B, 15) and r.reached.shape == (B,)
+    assert float(np.mean(r.reached)) >= 0.99
+    assert np.all(np.asarray(r.q)[:, 6:] == 0.0)  # inactive slots stay exactly 0
+    qq = np.asarray(r.q)
+    within = np.all((qq >= chain15.lower - 1e-6) & (qq <= chain15.upper + 1e-6), axis=1)
+    e, d = task_err(chain15, qq, p, n)
+    ok = within & (e <= 0.1 + 1e-5) & (d <= 0.1 + 1e-5)
+    assert np.array_equal(ok[np.asarray(r.reached)], np.ones(int(np.sum(r.reached)), bool))
+    strict = solve(chain15, p, n, jax.random.key(1), params=STRICT)
+    rate = float(np.mean(strict.reached))
+    print(f"\nreference_6dof() FK targets reached at 1 cm / 0.01: {rate:.4f}")
+    assert rate >= 0.98
+
+
+def test_two_stage_fixes_first_stage_failures(chain6_spheres):
+    ch, p, n = chain6_spheres
+    cfg = IKConfig(iterations=12, stage2_iterations=48, stage2_min_batch=64, floor=False)
+    one = solve(ch, p, n, jax.random.key(2), config=cfg, params=STRICT)
+    two = solve_two_stage(ch, p, n, jax.random.key(2), config=cfg, params=STRICT)
+    assert np.mean(one.reached) < 0.95 and np.mean(two.reached) >= 0.98
+    assert np.all(np.asarray(two.reached)[np.asarray(one.reached)])
+
+
+def test_no_recompilation_on_second_call(chain15, targets15, solved15):
+    p, n, _ = targets15
+    before = solve._cache_size()
+    r = solve(chain15, p + 0.01, n, jax.random.key(7), params=IKParams(damping=3e-3))
+    r.q.block_until_ready()
+    assert solve._cache_size() == before
+
+
+def test_unreachable_never_reached(chain15):
+    p = np.tile([3.0, 0.0, 0.5], (B, 1)) * np.linspace(1.0, 2.0, B)[:, None]
+    n = np.tile([0.0, 0.0, 1.0], (B, 1))
+    r = solve(chain15, p, n, jax.random.key(3))
+    assert not np.any(r.reached) and np.all(np.asarray(r.pos_err) > 1.0)
+    assert np.all(np.isfinite(np.asarray(r.q)))
+
+
+def test_singular_and_zero_joint_chains_never_nan(chain15):
+    # straight-up stretched pose: the singular configuration q = 0
+    p0, R0 = fk(chain15, jnp.zeros(15))
+    p = np.tile(np.asarray(p0), (B, 1))
+    n = np.tile(np.asarray(R0[:, 2]), (B, 1))
+    r = solve(chain15, p, n, jax.random.key(4))
+    assert np.all(np.isfinite(np.asarray(r.q))) and np.mean(r.reached) > 0.9
+    # no joints at all: the tool is fixed, the result is the FK check
+    fixed = serial_chain([], [], [], tool_offset=(0.1, 0.0, 0.5))
+    p[: B // 2] = [0.1, 0.0, 0.5]
+    p[B // 2 :] = [0.5, 0.0, 0.5]
+    n[:] = [0.0, 0.0, 1.0]
+    r = solve(fixed, p, n, jax.random.key(5))
+    assert np.all(np.asarray(r.q) == 0.0)
+    assert np.all(np.asarray(r.reached)[: B // 2]) and not np.any(np.asarray(r.reached)[B // 2 :])
+    assert np.all(np.isfinite(np.asarray(r.pos_err)))
