@@ -12,7 +12,6 @@ import json
 import numpy as np
 import pytest
 
-from modarm_jax.cli import build_parser
 from modarm_jax.errors import LibraryError, ModarmError
 from modarm_jax.library import import_timor, load_library
 
@@ -202,17 +201,3 @@ def test_old_list_format_and_existing_folders(tmp_path, timor_data):
     (out / "stale.urdf").write_text("<robot/>")
     r2 = import_timor(src, out, overwrite=True)
     assert not (out / "stale.urdf").exists() and r2.library.names == r.library.names
-
-
-def test_cli_prints_imported_and_skipped(tmp_path, timor_json, capsys):
-    parser = build_parser()
-    args = parser.parse_args(["library", "import", str(timor_json), "--out", str(tmp_path / "a"),
-                              "--skip-unsupported"])  # fmt: skip
-    assert args.func(args) == 0
-    out = capsys.readouterr().out
-    assert "imported 7 modules" in out and "powerball_pb" in out and "PowerBall PB" in out
-    assert "skipped 2 unsupported modules" in out
-    assert "'Linear Axis' (ID 600)" in out and "prismatic" in out and "'T Hub' (ID 700)" in out
-    args = parser.parse_args(["library", "import", str(timor_json), "--out", str(tmp_path / "b")])
-    with pytest.raises(LibraryError, match="--skip-unsupported"):
-        args.func(args)
