@@ -1,5 +1,8 @@
 """Benchmark of `modarm evaluate` (reach.workspace_map): targets/s for 10,000 and 100,000
-random targets on this machine, compile time, and memory as the target count grows.
+random targets on this machine, compile time, and memory as the target count grows; and the
+solver defaults of `evaluate` side by side (`--defaults`): the former default, 8 starts per
+target in both stages, against today's, one re-seeded start then 8 starts for the failures only,
+on the same reachable (forward-kinematics) targets in one process.
 
 Each target count runs in a fresh child process, so every figure is that run's own: compile
 time (both IK stages share one program; compiled by a warm-up run of one chunk), IK time and
@@ -10,6 +13,7 @@ per chunk, so only the host arrays (a few floats per target) grow with N. Writes
 experiments/results/evaluate_bench.json and prints a markdown table.
 
     python experiments/bench_evaluate.py [--quick] [--label shared|quiet]
+    python experiments/bench_evaluate.py --defaults [--targets 8192]
 """
 
 from __future__ import annotations
@@ -28,6 +32,9 @@ import jax
 ROOT = Path(__file__).resolve().parent.parent
 DESIGN = ROOT / "experiments" / "tasks" / "demo_design.json"
 SCENE = ROOT / "experiments" / "tasks" / "demo_tasks.json"  # its one obstacle cube
+DESIGN6 = ("base_pedestal", "shoulder", "elbow", "link_350", "elbow", "link_200", "wrist",
+           "elbow", "wrist", "gripper")  # fmt: skip
+OLD_DEFAULT = {"restarts": 8, "stage2_restarts": 8, "stage2_iterations": 48, "iterations": 96}
 
 
 def peak_rss_mb() -> float:
@@ -84,6 +91,105 @@ def one_run(n: int, chunk: int, restarts: int, iterations: int, seed: int) -> di
     }
 
 
+def fk_tasks(lib, names, n: int, seed: int, eps: float):
+    """n reachable tasks of design `names`: the tool pose at random in-limit joint angles, kept
+    when inside the task space and above the floor (tolerances eps [m] and eps)."""
+    import numpy as np
+
+    from modarm_jax import forward_kinematics, make_tasks
+
+    d = lib.design(names)
+    lo = np.array([j.lower for m in d.modules for j in m.joints])
+    hi = np.array([j.upper for m in d.modules for j in m.joints])
+    rng = np.random.default_rng(seed)
+    pos, dirs = [], []
+    while sum(len(p) for p in pos) < n:
+        q = rng.uniform(lo, hi, size=(4 * n, len(lo)))
+        p, z = (np.asarray(x, np.float64) for x in forward_kinematics(lib, d, q))
+        keep = (np.abs(p[:, :2]) <= 0.95).all(1) & (p[:, 2] >= 0.05) & (p[:, 2] <= 0.95)
+        pos.append(p[keep])
+        dirs.append(z[keep] / np.linalg.norm(z[keep], axis=1, keepdims=True))
+    pos, dirs = np.concatenate(pos)[:n], np.concatenate(dirs)[:n]
+    return d, make_tasks(pos, dirs, eps_p=eps, eps_n=eps)
+
+
+def defaults_run(n: int, seed: int, repeats: int = 3) -> dict:
+    """Child process: evaluate() on n FK targets with the former and today's default solver
+    settings, each compiled by one untimed call, then timed `repeats` times (median)."""
+    import statistics
+
+    import numpy as np
+
+    from modarm_jax import IKConfig, evaluate
+    from modarm_jax.library import default_library_path, load_library
+    from modarm_jax.reach import DEFAULT_IK
+
+    lib = load_library(default_library_path())
+    d, tasks = fk_tasks(lib, DESIGN6, n, seed, 0.01)
+    key = jax.random.PRNGKey(seed)
+    rows = {}
+    for label, cfg in (("former default", IKConfig(**OLD_DEFAULT)), ("default", DEFAULT_IK)):
+        t0 = time.perf_counter()
+        ev = evaluate(lib, d, tasks, key=key, ik_config=cfg)
+        first = time.perf_counter() - t0
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            ev = evaluate(lib, d, tasks, key=key, ik_config=cfg)
+            times.append(time.perf_counter() - t0)
+        med = statistics.median(times)
+        rows[label] = {
+            "ik_config": {k: getattr(cfg, k) for k in OLD_DEFAULT},
+            "first_call_s_including_compile": first,
+            "median_s": med,
+            "targets_per_s": n / med,
+            "reached_share": float(np.mean(ev.reached)),
+        }
+    return rows
+
+
+def defaults_main(args) -> int:
+    """Run defaults_run in a fresh process; write and print its comparison."""
+    from benchutil import machine
+
+    cmd = [sys.executable, __file__, "--one-defaults", str(args.targets[0]), "--seed",
+           str(args.seed)]  # fmt: skip
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    lines = [x for x in p.stdout.splitlines() if x.startswith("RESULT ")]
+    if p.returncode != 0 or not lines:
+        print(p.stderr[-4000:], file=sys.stderr)
+        return 1
+    rows = json.loads(lines[-1][7:])
+    old, new = rows["former default"], rows["default"]
+    result = {
+        "command": f"python experiments/bench_evaluate.py --defaults --targets {args.targets[0]}",
+        "what": "evaluate(library, design, tasks) with the former default IKConfig and with "
+        "reach.DEFAULT_IK, the same tasks and key, warm (median of 3 calls after one compiling "
+        "call), one fresh process",
+        "design": list(DESIGN6),
+        "targets": f"{args.targets[0]} forward-kinematics poses of random in-limit joint angles "
+        "inside the task space, eps_p 0.01 m, eps_n 0.01, no obstacles",
+        "machine": machine(),
+        "load_average_1_5_15": os.getloadavg(),
+        "runs": rows,
+        "speedup": new["targets_per_s"] / old["targets_per_s"],
+        "reached_share_change_points": 100 * (new["reached_share"] - old["reached_share"]),
+    }
+    out = ROOT / "experiments" / "results" / "evaluate_defaults.json"
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {out}\n")
+    print("| evaluate solver | first call s (compile) | warm s | targets/s | reached |")
+    print("|---|---|---|---|---|")
+    for label, r in rows.items():
+        c = r["ik_config"]
+        print(f"| {label}: {c['restarts']} start(s), stage 2 {c['stage2_restarts']} | "
+              f"{r['first_call_s_including_compile']:.1f} | {r['median_s']:.3f} | "
+              f"{r['targets_per_s']:,.0f} | {100 * r['reached_share']:.2f} % |")  # fmt: skip
+    print(f"\nspeedup {result['speedup']:.1f}x, reached share "
+          f"{result['reached_share_change_points']:+.2f} points")  # fmt: skip
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--targets", type=int, nargs="+", default=[10_000, 100_000])
@@ -95,8 +201,18 @@ def main() -> int:
     ap.add_argument("--label", default="shared",
                     help="'shared' (other jobs on the machine) or 'quiet'")  # fmt: skip
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results" / "evaluate_bench.json"))
+    ap.add_argument("--defaults", action="store_true",
+                    help="evaluate()'s former and current solver defaults side by side")  # fmt: skip
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)  # child process mode
+    ap.add_argument("--one-defaults", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.one_defaults is not None:
+        print("RESULT " + json.dumps(defaults_run(args.one_defaults, args.seed)), flush=True)
+        return 0
+    if args.defaults:
+        if args.targets == [10_000, 100_000]:
+            args.targets = [8192]
+        return defaults_main(args)
     if args.one is not None:
         row = one_run(args.one, args.chunk, args.restarts, args.iterations, args.seed)
         print("RESULT " + json.dumps(row), flush=True)

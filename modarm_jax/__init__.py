@@ -4,7 +4,12 @@ from modarm_jax._xla import configure_xla as _configure_xla
 
 _configure_xla()  # before any JAX backend exists: LLVM options for the IK kernel (_xla.py)
 
-from modarm_jax.compiler import design_chain, export_mjcf, export_urdf, forward_kinematics
+from modarm_jax.compile_cache import enable_compilation_cache as _enable_compilation_cache
+
+_enable_compilation_cache()  # the persistent compilation cache (compile_cache.py)
+
+import importlib
+
 from modarm_jax.kinematics import Chain
 from modarm_jax.design_search import GAConfig, SearchResult, beam_search, search
 from modarm_jax.errors import DesignError, LibraryError, ModarmError, TaskError
@@ -19,8 +24,27 @@ from modarm_jax.library import (
     load_library,
 )
 from modarm_jax.tasks import Tasks, load_tasks, make_tasks, sample_tasks
-from modarm_jax.rl import HParams, TrainConfig, make_train, run_training
-from modarm_jax.rl import PRESETS, load_checkpoint, preset, train_design
+
+# Loaded on first use, so that `import modarm_jax` stays light: the exports (MuJoCo's compiler)
+# and training (flax.linen, optax).
+_LAZY = {
+    **dict.fromkeys(
+        ("design_chain", "export_mjcf", "export_urdf", "forward_kinematics"), "compiler"
+    ),
+    **dict.fromkeys(
+        (
+            "HParams",
+            "PRESETS",
+            "TrainConfig",
+            "load_checkpoint",
+            "make_train",
+            "preset",
+            "run_training",
+            "train_design",
+        ),
+        "rl",
+    ),  # fmt: skip
+}
 
 __all__ = [
     "Boxes",
@@ -63,3 +87,14 @@ __all__ = [
     "solve_two_stage",
     "train_design",
 ]
+
+
+def __getattr__(name: str):
+    """The names of _LAZY load their subpackage on first use."""
+    if name in _LAZY:
+        return getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))

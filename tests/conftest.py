@@ -3,14 +3,19 @@ switches (tests marked `slow` or `perf` are skipped by default; `make test-all` 
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 
 import pytest
 from helpers import ROOT
 
-# the CLI's persistent compilation cache stays off in tests run in-process (hermetic); a test
-# turns it on in a subprocess
-os.environ.setdefault("MODARM_CACHE_DIR", "")
+# one persistent compilation cache for this test session (hermetic: a fresh folder each run),
+# shared by the in-process tests and the CLI subprocesses they start
+if "MODARM_CACHE_DIR" not in os.environ:
+    os.environ["MODARM_CACHE_DIR"] = tempfile.mkdtemp(prefix="modarm-test-xla-")
+    atexit.register(shutil.rmtree, os.environ["MODARM_CACHE_DIR"], ignore_errors=True)
 
 
 def pytest_addoption(parser):
@@ -55,4 +60,4 @@ def no_jit(monkeypatch):
         raise AssertionError("compiled before the input was checked")
 
     monkeypatch.setattr(sharding, "chunk_program", boom)
-    monkeypatch.setattr(workspace_maps, "compile_chain", boom)
+    monkeypatch.setattr(workspace_maps, "cached_chain", boom)

@@ -1,20 +1,26 @@
-"""The `modarm` command line: the parser of every command group, the global options, the
-persistent compilation cache and the error handling of `main`."""
+"""The `modarm` command line: the parser of every command group, the global options and the
+error handling of `main` (the persistent compilation cache is on for every process that imports
+modarm_jax, see modarm_jax/compile_cache.py)."""
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-from pathlib import Path
 
-from modarm_jax.cli import design_cmds, evaluate_cmd, library_cmds, sweep_cmd, train_cmds
+from modarm_jax.cli import (
+    design_cmds,
+    evaluate_cmd,
+    library_cmds,
+    sweep_cmd,
+    train_cmds,
+    warmup_cmd,
+)
 from modarm_jax.errors import ModarmError
 
-__all__ = ["build_parser", "compilation_cache_dir", "main"]
+__all__ = ["build_parser", "main"]
 
 # every command group, in the order of `modarm --help`
-COMMAND_GROUPS = (library_cmds, design_cmds, train_cmds, evaluate_cmd, sweep_cmd)
+COMMAND_GROUPS = (library_cmds, design_cmds, train_cmds, evaluate_cmd, sweep_cmd, warmup_cmd)
 
 # the options every command accepts, before or after its name: (flags, help)
 GLOBAL_OPTIONS = (
@@ -67,39 +73,11 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def compilation_cache_dir() -> Path | None:
-    """Where the CLI keeps JAX's persistent compilation cache: $MODARM_CACHE_DIR, else
-    $XDG_CACHE_HOME/modarm_jax/xla or ~/.cache/modarm_jax/xla; None when MODARM_CACHE_DIR is
-    set to the empty string (no cache)."""
-    env = os.environ.get("MODARM_CACHE_DIR")
-    if env is not None:
-        return Path(env) if env else None
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "modarm_jax" / "xla"
-
-
-def _enable_compilation_cache() -> None:
-    """Reuse XLA compilations across CLI runs (a second `modarm search` on the same shapes skips
-    most of its compile time). Silently off when the folder cannot be created."""
-    path = compilation_cache_dir()
-    if path is None:
-        return
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError:
-        return
-    import jax
-
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run `modarm` on argv (default: sys.argv[1:]): the command's exit code; 2 with a one-line
     message on bad input, 130 after Ctrl-C."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    _enable_compilation_cache()
     try:
         return int(args.func(args) or 0)
     except ModarmError as e:

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 
 from modarm_jax.cli.library_cmds import library_from_args
+from modarm_jax.cli.options import PresetChoices, add_ik_options, ik_config_from_args
 from modarm_jax.errors import ModarmError
 from modarm_jax.host import format_table
 from modarm_jax.objective import NMAX
-from modarm_jax.rl import PRESETS
 
 SEARCH_FILES = ["design.json", "arm.urdf", "arm.xml", "result.json", "report.md"]
 
@@ -92,10 +92,11 @@ def cmd_check(args) -> int:
     """`modarm check`: evaluate one design on a task file, print the table, write --json."""
     import jax
 
-    from modarm_jax.ik import IKConfig
     from modarm_jax.library import load_design
     from modarm_jax.reach import evaluate
     from modarm_jax.tasks import load_tasks
+
+    cfg = ik_config_from_args(args)
 
     lib = library_from_args(args)
     design = load_design(args.design, lib)
@@ -106,7 +107,7 @@ def cmd_check(args) -> int:
         design,
         tasks,
         key=jax.random.PRNGKey(args.seed),
-        ik_config=IKConfig(restarts=args.restarts),
+        ik_config=cfg,
     )
     dt = time.perf_counter() - t0
     print(format_evaluation(ev, tasks))
@@ -234,7 +235,7 @@ def _add_check_parser(sub) -> None:
     s = sub.add_parser("check", help="evaluate one design on a task file and print a table")
     s.add_argument("design", help='design JSON: {"modules": [names...]}')
     s.add_argument("tasks", help="task JSON (see README)")
-    s.add_argument("--restarts", type=int, default=8, help="IK starts per target (default 8)")
+    add_ik_options(s)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--json", help="also write the results as JSON to this path")
     s.set_defaults(func=cmd_check)
@@ -263,7 +264,7 @@ def _add_search_parser(sub) -> None:
                    help="no progress bar on stderr")  # fmt: skip
     s.add_argument("--checkpoint", help="ddqn: a run folder of `modarm train` (default: the "
                    "library's networks/ddqn_per, see --train-preset)")  # fmt: skip
-    s.add_argument("--train-preset", default="bundled", choices=["bundled", *sorted(PRESETS)],
+    s.add_argument("--train-preset", default="bundled", choices=PresetChoices("bundled"),
                    help="ddqn without --checkpoint: 'bundled' (default) uses the library's "
                         "networks/ddqn_per; a preset trains a network on the tasks first")  # fmt: skip
     s.add_argument("--beam-width", type=int, default=16, help="ddqn: beam width (default 16)")

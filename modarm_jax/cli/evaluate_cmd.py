@@ -7,6 +7,7 @@ import argparse
 import sys
 
 from modarm_jax.cli.library_cmds import library_from_args
+from modarm_jax.cli.options import add_ik_options, ik_config_from_args
 from modarm_jax.host import check_int
 from modarm_jax.reach import DEFAULT_CHUNK, WorkspaceError
 
@@ -18,8 +19,6 @@ def _check_args(args: argparse.Namespace):
     if args.targets is not None:
         check_int("--targets", args.targets, 1, error=WorkspaceError)
     check_int("--chunk", args.chunk, 1, error=WorkspaceError)
-    check_int("--restarts", args.restarts, 1, error=WorkspaceError)
-    check_int("--iterations", args.iterations, 1, error=WorkspaceError)
     check_int("--heights", args.heights, 1, error=WorkspaceError)
     check_int("--bins", args.bins, 1, error=WorkspaceError)
     if args.devices is not None:
@@ -67,24 +66,17 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     """`modarm evaluate`: validate every argument, run `workspace_map`, print, write --out."""
     import jax
 
-    from modarm_jax.ik import IKConfig
     from modarm_jax.library import load_design
     from modarm_jax.reach import format_summary, workspace_map, write_report
     from modarm_jax.tasks import load_tasks
 
     direction, region, eps_p, eps_n = _check_args(args)
+    cfg = ik_config_from_args(args)
     lib = library_from_args(args)
     design = load_design(args.design, lib)
     targets = load_tasks(args.tasks) if args.tasks else (args.targets or 10000)
     key = jax.random.PRNGKey(args.seed)
     obstacles = _obstacles(args, key)
-    # stage 2 runs the same program (no second compile) with fresh starts on the failures
-    cfg = IKConfig(
-        restarts=args.restarts,
-        iterations=args.iterations,
-        stage2_restarts=args.restarts,
-        stage2_iterations=args.iterations,
-    )
     r = workspace_map(
         lib, design, targets, key, obstacles, chunk=args.chunk, progress=args.progress,
         devices=args.devices, region=region, direction=direction, eps_p=eps_p, eps_n=eps_n,
@@ -127,9 +119,7 @@ def add_parsers(subparsers) -> None:
     s.add_argument("--eps-n", type=float, default=0.1, help="direction tolerance 1-n.n (0.1)")
     s.add_argument("--chunk", type=int, default=DEFAULT_CHUNK,
                    help=f"targets per device batch, all devices together ({DEFAULT_CHUNK})")  # fmt: skip
-    s.add_argument("--restarts", type=int, default=8, help="IK starts per target (8)")
-    s.add_argument("--iterations", type=int, default=96,
-                   help="DLS iterations per start (96)")  # fmt: skip
+    add_ik_options(s)
     s.add_argument("--devices", type=int, help="use the first N local devices (default: all)")
     s.add_argument("--heights", type=int, default=4, help="z slices in the pictures (4)")
     s.add_argument("--bins", type=int, default=20, help="x, y bins per slice (20)")

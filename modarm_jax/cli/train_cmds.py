@@ -9,8 +9,8 @@ import time
 from pathlib import Path
 
 from modarm_jax.cli.library_cmds import library_from_args
+from modarm_jax.cli.options import PresetChoices
 from modarm_jax.errors import ModarmError
-from modarm_jax.rl import PRESETS
 
 ALGOS = ("ddqn_per", "ddqn", "dqn")
 ALGO_LABELS = {"ddqn_per": "DDQN+PER", "ddqn": "DDQN", "dqn": "DQN"}
@@ -86,7 +86,7 @@ def cmd_train(args) -> int:
 def add_parsers(subparsers) -> None:
     """Register `train`."""
     s = subparsers.add_parser("train", help="train the DQN / DDQN / DDQN+PER design policy")
-    s.add_argument("--preset", choices=sorted(PRESETS), default="paper",
+    s.add_argument("--preset", choices=PresetChoices(), default="paper",
                    help="paper: 1 env, Table 3; paper16: 16 envs, same 15k env steps; tiny: "
                    "a smoke test")  # fmt: skip
     s.add_argument("--algo", choices=[*ALGOS, "all"], default="ddqn_per",

@@ -21,20 +21,29 @@ __all__ = ["TaskFeatures", "task_features", "BeamResult", "QFn", "beam_search"]
 
 @struct.dataclass
 class TaskFeatures:
-    """What a Q-network sees of the tasks: task [T,6] (target position [m], unit direction)
-    and occupancy [T,8,8,4] bool (grid cells overlapped by an obstacle box)."""
+    """What a Q-network sees of the tasks: task [T,6] (target position [m], unit direction),
+    occupancy [T,8,8,4] bool (grid cells overlapped by an obstacle box) and weight [T], each
+    row's weight in a mean over the tasks (1/T; 0 for padding rows)."""
 
     task: jax.Array
     occupancy: jax.Array
+    weight: jax.Array
 
 
-def task_features(tasks: Tasks) -> TaskFeatures:
-    """Task features of every task (occupancy grid cells over [-1,1]x[-1,1]x[0,1] m, 0.25 m)."""
+def task_features(tasks: Tasks, num_rows: int | None = None) -> TaskFeatures:
+    """Task features of every task (occupancy grid cells over [-1,1]x[-1,1]x[0,1] m, 0.25 m),
+    padded to num_rows rows (copies of task 0 with weight 0; None: no padding)."""
     T = len(tasks)
     occ = tasks_occupancy(tasks)
     task = np.concatenate([np.asarray(tasks.position), np.asarray(tasks.direction)], -1)
+    weight = np.full(T, 1.0 / T)
+    if num_rows is not None and num_rows > T:
+        idx = np.concatenate([np.arange(T), np.zeros(num_rows - T, np.int64)])
+        task, occ, weight = task[idx], occ[idx], np.where(np.arange(num_rows) < T, weight[idx], 0)
     return TaskFeatures(
-        task=jnp.asarray(task.reshape(T, 6), jnp.float32), occupancy=jnp.asarray(occ)
+        task=jnp.asarray(task.reshape(-1, 6), jnp.float32),
+        occupancy=jnp.asarray(occ),
+        weight=jnp.asarray(weight, jnp.float32),
     )
 
 

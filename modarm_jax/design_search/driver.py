@@ -30,7 +30,7 @@ from modarm_jax.ik import IKConfig
 from modarm_jax.library import Library, load_library
 from modarm_jax.objective import NMAX, W_J, W_M
 from modarm_jax.reach import Evaluation, evaluate
-from modarm_jax.tasks import Tasks, load_tasks, pad_boxes
+from modarm_jax.tasks import Tasks, load_tasks, pad_boxes, task_bucket
 
 __all__ = ["METHODS", "DEFAULT_BUDGET", "SEARCH_IK", "FINAL_IK", "BATCH_SIZES", "search"]
 
@@ -40,7 +40,10 @@ DEFAULT_BUDGET = {"ga": 2000, "random": 2000, "exhaustive": 100_000, "ddqn": 500
 # two stages share one compilation).
 SEARCH_IK = IKConfig(iterations=64, restarts=8, reseed_every=6)
 FINAL_IK = IKConfig(iterations=64, restarts=8, stage2_restarts=8, stage2_iterations=64)
-BATCH_SIZES = (64, 256, 1024)  # design batch buckets of the device scorer
+# design batch sizes of the device scorer, each one compiled program: the GA and the ddqn
+# search score at most a few dozen new designs at a time (64), exhaustive and random search
+# score many (1024); a batch between them runs as several calls of 64 (scorer.batch_plan)
+BATCH_SIZES = (64, 1024)
 
 
 def search(
@@ -214,7 +217,9 @@ def _set_up_scorer(
     ptasks = pad_boxes(a.tasks)
     if np.ptp(np.asarray(a.tasks.eps_p)) > 0 or np.ptp(np.asarray(a.tasks.eps_n)) > 0:
         notes.append("tasks have different tolerances: the search scorer uses the strictest")
-    sc = make_scorer(a.library, ptasks, ik_config, key, w_j, w_m, a.batch_sizes, a.budget)
+    sc = make_scorer(
+        a.library, ptasks, ik_config, key, w_j, w_m, a.batch_sizes, a.budget, a.max_modules
+    )
     return sc, ptasks
 
 
@@ -244,7 +249,7 @@ def _run_method(
         elif method == "ga":
             run_ga(sc, a.library, a.max_modules, rng, ga)
         else:
-            feats = task_features(a.tasks)
+            feats = task_features(a.tasks, task_bucket(len(a.tasks)))
             run_ddqn(sc, a.library, a.max_modules, feats, q_fn, a.beam_width, refine, rng, ga)
     except KeyboardInterrupt:
         interrupted = True

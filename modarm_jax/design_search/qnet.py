@@ -23,7 +23,8 @@ __all__ = ["network_q_fn"]
 
 
 def network_q_fn(params, network=None) -> QFn:
-    """q_fn for beam_search from trained QNetwork parameters: Q averaged over the tasks."""
+    """q_fn for beam_search from trained QNetwork parameters: Q averaged over the tasks (the
+    features' weights)."""
     from modarm_jax.rl import network_from_params
 
     net = network_from_params(params) if network is None else network
@@ -34,7 +35,7 @@ def network_q_fn(params, network=None) -> QFn:
         c = jnp.broadcast_to(partial[:, None, :], (B, T, partial.shape[-1]))
         t = jnp.broadcast_to(feats.task[None], (B, T, 6))
         o = jnp.broadcast_to(feats.occupancy[None], (B, T, *feats.occupancy.shape[1:]))
-        return jnp.mean(net.apply(params, c, t, o), axis=1)
+        return jnp.einsum("btm,t->bm", net.apply(params, c, t, o), feats.weight)
 
     return q_fn
 

@@ -18,8 +18,8 @@ from modarm_jax.ik import Boxes, IKConfig, IKParams
 from modarm_jax.kinematics import ModuleTables, module_tables
 from modarm_jax.library import Library
 from modarm_jax.objective import NMAX
-from modarm_jax.reach import reach_batch
-from modarm_jax.tasks import Tasks
+from modarm_jax.reach import reach_batch, search_slots
+from modarm_jax.tasks import Tasks, pad_tasks
 
 __all__: list[str] = []
 
@@ -35,9 +35,12 @@ class ScoreEntry(NamedTuple):
 
 @dataclasses.dataclass
 class Scorer:
-    """Host-side cache around reach_batch (names -> sum_i F); counts unique evaluations."""
+    """Host-side cache around reach_batch (names -> sum_i F); counts unique evaluations. The
+    device arrays hold the tasks padded to task_bucket(num_tasks) (copies of task 0, results
+    dropped), so searches with 1-8 tasks share one compiled program per batch size."""
 
     tables: ModuleTables
+    num_tasks: int
     index: dict
     pos: jax.Array
     dirs: jax.Array
@@ -49,6 +52,7 @@ class Scorer:
     w_m: float
     batch_sizes: tuple[int, ...]
     budget: int
+    num_slots: int = NMAX  # joint slots of the solver (reach.search_slots)
     cache: dict = dataclasses.field(default_factory=dict)
     calls: int = 0
     bar: object = None
@@ -107,12 +111,16 @@ def make_scorer(
     w_m: float,
     batch_sizes: tuple[int, ...],
     budget: int,
+    max_modules: int = NMAX,
 ) -> Scorer:
-    """A scorer of the library's designs on the tasks (boxes already padded), with the
-    strictest of the tasks' tolerances."""
+    """A scorer of the library's designs of up to max_modules modules on the tasks (boxes
+    already padded), with the strictest of the tasks' tolerances."""
     eps_p, eps_n = np.asarray(tasks.eps_p), np.asarray(tasks.eps_n)
+    num_tasks, tasks = len(tasks), pad_tasks(tasks)
+    tables = _library_tables(library)
     return Scorer(
-        tables=_library_tables(library),
+        tables=tables,
+        num_tasks=num_tasks,
         index={n: i for i, n in enumerate(library.names)},
         pos=jnp.asarray(tasks.position, jnp.float32),
         dirs=jnp.asarray(tasks.direction, jnp.float32),
@@ -124,6 +132,7 @@ def make_scorer(
         w_m=float(w_m),
         batch_sizes=batch_sizes,
         budget=budget,
+        num_slots=search_slots(tables, max_modules),
     )
 
 
@@ -136,12 +145,26 @@ def _task_boxes(tasks: Tasks) -> Boxes:
     )
 
 
+def batch_plan(n: int, batch_sizes: tuple[int, ...]) -> list[int]:
+    """How many designs each reach_batch call of n designs scores: full calls of the largest
+    batch size, then the rest in calls of the size that pads it least (ties: fewer calls), so
+    that a search of small batches only ever compiles the smallest size."""
+    big = max(batch_sizes)
+    plan = [big] * (n // big)
+    rest = n - big * len(plan)
+    if rest:
+        b = min(sorted(batch_sizes, reverse=True), key=lambda b: -(-rest // b) * b)
+        plan += [b] * (rest // b) + ([rest % b] if rest % b else [])
+    return plan
+
+
 def score_new(sc: Scorer, designs: Iterable[tuple[str, ...]]) -> int:
     """Score the designs not yet in the cache (up to the remaining budget); returns how many."""
     new = [d for d in dict.fromkeys(designs) if d not in sc.cache][: max(0, sc.remaining)]
-    chunk = max(sc.batch_sizes)
-    for s in range(0, len(new), chunk):
-        score_batch(sc, new[s : s + chunk])
+    s = 0
+    for n in batch_plan(len(new), sc.batch_sizes):
+        score_batch(sc, new[s : s + n])
+        s += n
     return len(new)
 
 
@@ -157,10 +180,10 @@ def score_batch(sc: Scorer, names: list[tuple[str, ...]]) -> None:
     key = sc.next_key()
     res = reach_batch(
         sc.tables, idx, sc.pos, sc.dirs, sc.boxes, key,
-        config=sc.config, params=sc.params, w_j=sc.w_j, w_m=sc.w_m,
+        config=sc.config, params=sc.params, w_j=sc.w_j, w_m=sc.w_m, num_slots=sc.num_slots,
     )  # fmt: skip
     out = jax.device_get((res.reached, res.pos_err, res.dir_err, res.score))
-    reached, pos_err, dir_err, score = (np.asarray(x) for x in out)
+    reached, pos_err, dir_err, score = (np.asarray(x)[:, : sc.num_tasks] for x in out)
     for i, d in enumerate(names):
         sc.cache[d] = ScoreEntry(float(score[i].sum()), reached[i], pos_err[i], dir_err[i])
     if sc.bar is not None:

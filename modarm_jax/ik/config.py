@@ -29,7 +29,7 @@ class IKConfig:
     reseed_every: int = 6
     stage2_restarts: int = 8
     stage2_iterations: int = 48
-    stage2_min_batch: int = 64
+    stage2_min_batch: int = 256
     floor: bool = True
     collision_candidates: int = 2
 

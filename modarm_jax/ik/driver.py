@@ -225,7 +225,8 @@ def solve_two_stage(
     config: IKConfig = IKConfig(),  # noqa: B008
     params: IKParams = IKParams(),  # noqa: B008
 ) -> IKResult:
-    """`solve`, then re-solve the failed targets with config.stage2_restarts starts (host-side).
+    """`solve`, then re-solve the failed targets with config.stage2_restarts starts (host-side;
+    none when stage2_restarts or stage2_iterations is 0).
 
     The failures are padded to a power-of-two batch (at least config.stage2_min_batch) so that
     repeated calls reuse a few compiled shapes. Returns numpy-backed arrays.
@@ -233,7 +234,7 @@ def solve_two_stage(
     k1, k2 = jax.random.split(key)
     res = jax.device_get(solve(chain, target_pos, target_dir, k1, boxes, config, params))
     fail = np.flatnonzero(~np.asarray(res.reached))
-    if fail.size == 0:
+    if fail.size == 0 or config.stage2_restarts < 1 or config.stage2_iterations < 1:
         return res
     m = max(config.stage2_min_batch, 1 << int(np.ceil(np.log2(fail.size))))
     idx = np.concatenate([fail, np.full(m - fail.size, fail[0])])

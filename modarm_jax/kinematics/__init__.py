@@ -3,6 +3,8 @@
 from modarm_jax.kinematics.chain import (
     NUM_SLOTS,
     NUM_SPHERES,
+    SMALL_SLOTS,
+    SPHERE_BUCKETS,
     Chain,
     ChainSpec,
     Joint,
@@ -15,12 +17,20 @@ from modarm_jax.kinematics.chain import (
 )
 from modarm_jax.kinematics.forward import fk, frames, jacobian, rot_z, sphere_centres
 from modarm_jax.kinematics.geometry import covering_spheres, homogeneous, mjcf_size, rpy_from_matrix
-from modarm_jax.kinematics.tables import ModuleTables, assemble_chain, design_indices, module_tables
+from modarm_jax.kinematics.tables import (
+    ModuleTables,
+    assemble_chain,
+    compact_chain,
+    design_indices,
+    module_tables,
+)
 
 __all__ = [
     "reference_6dof",
     "NUM_SPHERES",
+    "SPHERE_BUCKETS",
     "NUM_SLOTS",
+    "SMALL_SLOTS",
     "Chain",
     "ChainSpec",
     "Joint",
@@ -42,4 +52,5 @@ __all__ = [
     "module_tables",
     "assemble_chain",
     "design_indices",
+    "compact_chain",
 ]

@@ -27,7 +27,9 @@ from modarm_jax.objective import NMAX
 __all__ = [
     "reference_6dof",
     "NUM_SPHERES",
+    "SPHERE_BUCKETS",
     "NUM_SLOTS",
+    "SMALL_SLOTS",
     "Chain",
     "ChainSpec",
     "Joint",
@@ -39,7 +41,12 @@ __all__ = [
 ]
 
 NUM_SLOTS = NMAX  # default number of joint slots
+SMALL_SLOTS = 8  # slot bucket for designs with few joints (less work per iteration, faster compile)
 NUM_SPHERES = 384  # default padded number of collision spheres per design
+# sphere counts the solver's programs are compiled for (trim_spheres): up to 128 holds two thirds
+# of random 15-module designs of the bundled library, 256 all of them; a collision check of 384
+# padded spheres made evaluate 1.5-2.7x slower than one of 128
+SPHERE_BUCKETS = (128, 256, NUM_SPHERES)
 
 
 @struct.dataclass
@@ -162,12 +169,13 @@ def chain_from_spec(
     )
 
 
-def trim_spheres(chains: Sequence[Chain], bucket: int = 64) -> list[Chain]:
-    """Cut the padded sphere arrays of host chains to the largest used count, rounded up to a
-    multiple of `bucket` (fewer padded spheres: cheaper collision checks, few distinct shapes).
+def trim_spheres(chains: Sequence[Chain]) -> list[Chain]:
+    """Cut the padded sphere arrays of host chains to the first of SPHERE_BUCKETS that holds the
+    largest used count (fewer padded spheres: cheaper collision checks; few distinct shapes).
     Spheres must be packed at the front, as `chain_from_spec` and the compiler write them."""
     used = max(int(np.count_nonzero(np.asarray(c.sphere_radius) > 0)) for c in chains)
-    P = max(bucket, -(-used // bucket) * bucket)
+    have = min(int(np.shape(c.sphere_radius)[-1]) for c in chains)
+    P = min(have, next((b for b in SPHERE_BUCKETS if b >= used), have))
     return [
         c.replace(
             sphere_pos=np.asarray(c.sphere_pos)[..., :P, :],

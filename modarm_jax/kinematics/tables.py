@@ -21,7 +21,7 @@ from modarm_jax.kinematics.geometry import covering_spheres, mjcf_size
 from modarm_jax.library import Library
 from modarm_jax.objective import NMAX
 
-__all__ = ["ModuleTables", "module_tables", "assemble_chain", "design_indices"]
+__all__ = ["ModuleTables", "module_tables", "assemble_chain", "design_indices", "compact_chain"]
 
 
 @struct.dataclass
@@ -171,4 +171,61 @@ def assemble_chain(tables: ModuleTables, modules: jax.Array) -> Chain:
         sphere_slot=frame.reshape(-1),
         mass=mass,
         num_joints=n_j,
+    )
+
+
+def _zero_angle_frames(chain: Chain) -> tuple[jax.Array, jax.Array]:
+    """The frames F_0..F_S of a chain at q = 0: rotations [S+1,3,3], origins [S+1,3] [m]."""
+    R, p = [jnp.eye(3, dtype=chain.rot.dtype)], [jnp.zeros(3, chain.pos.dtype)]
+    for k in range(chain.num_slots):
+        p.append(p[-1] + R[-1] @ chain.pos[k])
+        R.append(R[-1] @ chain.rot[k])
+    return jnp.stack(R), jnp.stack(p)
+
+
+def compact_chain(chain: Chain, num_slots: int) -> Chain:
+    """The same arm on num_slots joint slots: its actuated joints moved to the front, the fixed
+    transforms of the passive slots between them folded in (jittable; one unbatched chain).
+
+    With A_k the frames at q = 0 and a_1 < a_2 < ... the active slots, slot i gets the fixed
+    transform A_{a_(i-1)}^-1 A_(a_i) (exact: the slots between are identities at any q), the tool
+    and each sphere the transform from the last active slot before them. A chain with more
+    joints than num_slots keeps only the first num_slots (callers must not use it: reach_batch
+    reports such designs unreached)."""
+    S0, S = chain.num_slots, num_slots
+    A_R, A_p = _zero_angle_frames(chain)
+    k = jnp.arange(1, S0 + 1)
+    count = jnp.cumsum(chain.active.astype(jnp.int32))  # active slots up to slot k
+    i = jnp.arange(1, S + 1)
+    onehot = chain.active[None, :] & (count[None, :] == i[:, None])  # [S, S0]
+    a = jnp.sum(jnp.where(onehot, k[None, :], 0), axis=1)  # active slot of compact slot i, or 0
+    valid = a > 0
+    a_prev = jnp.concatenate([jnp.zeros(1, a.dtype), a[:-1]])
+
+    def relative(base, k_, R_local, p_local):
+        """Transform from frame A_base to A_k_ applied to a local (R, p) in frame k_."""
+        Rb = A_R[base]
+        return Rb.T @ A_R[k_] @ R_local, Rb.T @ (A_p[k_] + A_R[k_] @ p_local - A_p[base])
+
+    eye, zero = jnp.eye(3, dtype=chain.rot.dtype), jnp.zeros(3, chain.pos.dtype)
+    rot, pos = jax.vmap(lambda b, c: relative(b, c, eye, zero))(a_prev, a)
+    rot = jnp.where(valid[:, None, None], rot, eye)
+    pos = jnp.where(valid[:, None], pos, 0.0)
+    last = jnp.max(jnp.where(chain.active, k, 0))  # last active slot (0: none)
+    tool_rot, tool_pos = relative(last, S0, chain.tool_rot, chain.tool_pos)
+    before = jnp.concatenate([jnp.zeros(1, k.dtype), jax.lax.cummax(jnp.where(chain.active, k, 0))])
+    n_before = jnp.concatenate([jnp.zeros(1, count.dtype), count])
+    f = chain.sphere_slot
+    _, sphere_pos = jax.vmap(lambda b, c, x: relative(b, c, eye, x))(before[f], f, chain.sphere_pos)
+    take = jnp.maximum(a - 1, 0)
+    return chain.replace(
+        rot=rot,
+        pos=pos,
+        lower=jnp.where(valid, chain.lower[take], 0.0),
+        upper=jnp.where(valid, chain.upper[take], 0.0),
+        active=valid,
+        tool_rot=tool_rot,
+        tool_pos=tool_pos,
+        sphere_pos=sphere_pos,
+        sphere_slot=jnp.minimum(n_before[f], S).astype(chain.sphere_slot.dtype),
     )

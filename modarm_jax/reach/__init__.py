@@ -7,8 +7,10 @@ from modarm_jax.reach.batch import (
     make_reach_batch_fn,
     make_reach_fn,
     reach_batch,
+    search_slots,
+    slotted_chain,
 )
-from modarm_jax.reach.evaluation import Evaluation, cached_chain, evaluate
+from modarm_jax.reach.evaluation import DEFAULT_IK, Evaluation, cached_chain, evaluate
 from modarm_jax.reach.sharding import DEFAULT_CHUNK
 from modarm_jax.reach.targets import (
     WorkspaceError,
@@ -31,6 +33,9 @@ __all__ = [
     "make_reach_batch_fn",
     "grid_boxes",
     "design_cost",
+    "search_slots",
+    "slotted_chain",
+    "DEFAULT_IK",
     "Evaluation",
     "evaluate",
     "cached_chain",

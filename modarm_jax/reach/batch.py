@@ -12,11 +12,18 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from modarm_jax import objective
 from modarm_jax.ik import Boxes, Grid, IKConfig, IKParams, grid_collides, solve
-from modarm_jax.kinematics import ModuleTables, assemble_chain
+from modarm_jax.kinematics import (
+    NUM_SLOTS,
+    SMALL_SLOTS,
+    ModuleTables,
+    assemble_chain,
+    compact_chain,
+)
 from modarm_jax.tasks import CELL, GRID_SHAPE, TASK_SPACE_LO, inside_boxes
 
 __all__ = [
@@ -26,6 +33,8 @@ __all__ = [
     "make_reach_batch_fn",
     "grid_boxes",
     "design_cost",
+    "search_slots",
+    "slotted_chain",
 ]
 
 
@@ -48,16 +57,33 @@ def grid_boxes(occupancy: jax.Array) -> Boxes:
     return Boxes(lo=lo, hi=lo + CELL, mask=occupancy.reshape(-1))
 
 
+def design_joints(tables: ModuleTables, modules: jax.Array) -> jax.Array:
+    """Actuated joints of a design given as module indices [N] (-1 = empty)."""
+    return jnp.sum(jnp.where(modules >= 0, tables.num_joints[jnp.maximum(modules, 0)], 0))
+
+
 def design_cost(tables: ModuleTables, modules: jax.Array, w_j, w_m) -> jax.Array:
     """W_J * N_J + W_M * M of a design given as module indices [N] (-1 = empty)."""
-    valid = modules >= 0
-    idx = jnp.maximum(modules, 0)
-    nj = jnp.sum(jnp.where(valid, tables.num_joints[idx], 0))
-    mass = jnp.sum(jnp.where(valid, tables.mass[idx], 0.0))
-    return objective.design_cost(nj, mass, w_j, w_m)
+    mass = jnp.sum(jnp.where(modules >= 0, tables.mass[jnp.maximum(modules, 0)], 0.0))
+    return objective.design_cost(design_joints(tables, modules), mass, w_j, w_m)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
+def search_slots(tables: ModuleTables, max_modules: int = objective.NMAX) -> int:
+    """Joint slots of the solver for designs of up to max_modules modules of these tables: the
+    slot bucket (8 or 15) of the most joints such a design can hold, at most 15. A library of
+    one-joint modules keeps one slot per module (15) unless max_modules <= 8."""
+    most = max_modules * int(np.max(np.asarray(tables.num_joints)))
+    return SMALL_SLOTS if most <= SMALL_SLOTS else NUM_SLOTS
+
+
+def slotted_chain(tables: ModuleTables, modules: jax.Array, num_slots: int):
+    """The chain of one design (modules [Nmax]) on num_slots joint slots: compacted
+    (kinematics.compact_chain) when its module slots Nmax * J are more; jittable."""
+    chain = assemble_chain(tables, modules)
+    return chain if chain.num_slots <= num_slots else compact_chain(chain, num_slots)
+
+
+@functools.partial(jax.jit, static_argnames=("config", "num_slots"))
 def reach_batch(
     tables: ModuleTables,
     modules: jax.Array,
@@ -70,18 +96,23 @@ def reach_batch(
     w_j: float = objective.W_J,
     w_m: float = objective.W_M,
     reach_reward: float = objective.REACH_REWARD,
+    num_slots: int = NUM_SLOTS,
 ) -> DesignScores:
     """Every design (modules [D,N] int32, -1 padded) on every task (target_pos, target_dir
-    [T,3], boxes [T,K]); tolerances from params. Returns [D,T] arrays."""
+    [T,3], boxes [T,K]); tolerances from params. Returns [D,T] arrays; q [D,T,num_slots] holds
+    each design's joints first (chain order) when its chain was compacted (slotted_chain).
+    num_slots: joint slots of the solver (search_slots); a design with more joints is
+    reported unreached."""
     D, T = modules.shape[0], target_pos.shape[0]
-    chains = jax.vmap(assemble_chain, in_axes=(None, 0))(tables, modules)
+    chains = jax.vmap(slotted_chain, in_axes=(None, 0, None))(tables, modules, num_slots)
+    fits = jax.vmap(design_joints, in_axes=(None, 0))(tables, modules) <= num_slots
     d_idx = jnp.repeat(jnp.arange(D), T)
     t_idx = jnp.tile(jnp.arange(T), D)
     lane_chain = jax.tree.map(lambda x: x[d_idx], chains)
     lane_boxes = jax.tree.map(lambda x: x[t_idx], boxes)
     res = solve(lane_chain, target_pos[t_idx], target_dir[t_idx], key, lane_boxes, config, params)
     inside = inside_boxes(target_pos, boxes.lo, boxes.hi, boxes.mask)  # [T]
-    reached = (res.reached & ~inside[t_idx]).reshape(D, T)
+    reached = (res.reached & ~inside[t_idx]).reshape(D, T) & fits[:, None]
     cost = jax.vmap(design_cost, in_axes=(None, 0, None, None))(tables, modules, w_j, w_m)
     score = reach_reward * reached - cost[:, None]
     S = res.q.shape[-1]
@@ -101,13 +132,16 @@ def _target_blocked(target_pos: jax.Array, occupancy: jax.Array) -> jax.Array:
 
 def make_reach_fn(tables: ModuleTables, config: IKConfig = IKConfig(restarts=4)):  # noqa: B008
     """reach_fn(key, modules [N], target_pos [3], target_dir [3], occupancy [8,8,4], params)
-    -> bool for the environment; params supplies eps_p and eps_n (e.g. env.EnvParams)."""
+    -> bool for the environment; params supplies eps_p and eps_n (e.g. env.EnvParams). The
+    chain has search_slots(tables) joint slots (designs with more joints never reach)."""
+    S = search_slots(tables)
 
     def reach_fn(key, modules, target_pos, target_dir, occupancy, params) -> jax.Array:
-        chain = assemble_chain(tables, modules)
+        chain = slotted_chain(tables, modules, S)
         prm = IKParams(eps_p=params.eps_p, eps_n=params.eps_n)
         res = solve(chain, target_pos[None], target_dir[None], key, Grid(occupancy), config, prm)
-        return res.reached[0] & ~_target_blocked(target_pos, occupancy)
+        fits = design_joints(tables, modules) <= S
+        return res.reached[0] & ~_target_blocked(target_pos, occupancy) & fits
 
     return reach_fn
 
@@ -119,11 +153,14 @@ def make_reach_batch_fn(tables: ModuleTables, config: IKConfig = IKConfig(restar
     solve over K per-lane chains with the restarts as the outer lane axis: ~25% faster than
     the vmap, whose [K, restarts] lane layout the CPU vectorizes worse."""
 
+    S = search_slots(tables)
+
     def reach_batch_fn(keys, modules, target_pos, target_dir, occupancy, params) -> jax.Array:
-        chains = jax.vmap(assemble_chain, in_axes=(None, 0))(tables, modules)
+        chains = jax.vmap(slotted_chain, in_axes=(None, 0, None))(tables, modules, S)
+        fits = jax.vmap(design_joints, in_axes=(None, 0))(tables, modules) <= S
         prm = IKParams(eps_p=params.eps_p, eps_n=params.eps_n)
         grid = Grid(occupancy)
         res = solve(chains, target_pos, target_dir, keys, grid, config, prm)
-        return res.reached & ~jax.vmap(_target_blocked)(target_pos, occupancy)
+        return res.reached & ~jax.vmap(_target_blocked)(target_pos, occupancy) & fits
 
     return reach_batch_fn

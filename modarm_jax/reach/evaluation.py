@@ -12,17 +12,20 @@ import dataclasses
 import jax
 import numpy as np
 
-from modarm_jax.compiler import compile_chain
 from modarm_jax.host import tree_take
 from modarm_jax.ik import Boxes, IKConfig, IKParams, solve_two_stage
-from modarm_jax.kinematics import NUM_SLOTS, Chain, trim_spheres
+from modarm_jax.kinematics import NUM_SLOTS, SMALL_SLOTS, Chain, trim_spheres
 from modarm_jax.library import Design, Library, as_designs
 from modarm_jax.objective import REACH_REWARD, W_J, W_M, design_cost
-from modarm_jax.tasks import Tasks, inside_boxes
+from modarm_jax.tasks import Tasks, inside_boxes, pad_boxes
 
-__all__ = ["Evaluation", "evaluate", "cached_chain"]
+__all__ = ["DEFAULT_IK", "Evaluation", "evaluate", "cached_chain"]
 
-SMALL_SLOTS = 8  # slot bucket for designs with few joints
+# The default solver of evaluate, `modarm check` and `modarm evaluate`: one re-seeded start per
+# target, then 8 starts for the failures only (ik.solve_two_stage). On forward-kinematics
+# targets it reaches the share 8 starts for every target reach, at several times the targets/s
+# (experiments/bench_evaluate.py --defaults).
+DEFAULT_IK = IKConfig()
 
 
 @dataclasses.dataclass
@@ -58,9 +61,13 @@ def _stack_np(chains: list[Chain]) -> Chain:
     return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *chains)
 
 
+MIN_LANES = 256  # smallest lane batch: a check of a few designs on up to 64 tasks, one program
+
+
 def _bucket(n: int, chunk: int) -> int:
-    """Pad batch sizes to powers of two (>= 64, <= chunk) so repeated calls reuse compilations."""
-    return min(chunk, max(64, 1 << int(np.ceil(np.log2(max(n, 1))))))
+    """Pad batch sizes to powers of two (>= MIN_LANES, <= chunk) so repeated calls reuse
+    compilations."""
+    return min(chunk, max(MIN_LANES, 1 << int(np.ceil(np.log2(max(n, 1))))))
 
 
 _CHAINS: collections.OrderedDict = collections.OrderedDict()  # LRU of compiled chains
@@ -76,6 +83,8 @@ def cached_chain(design: Design, num_slots: int) -> Chain:
     if hit is not None and all(a is b for a, b in zip(hit[0], design.modules, strict=True)):
         _CHAINS.move_to_end(key)
         return hit[1]
+    from modarm_jax.compiler import compile_chain  # MuJoCo's compiler loads on first use
+
     chain = compile_chain(design, num_slots=num_slots)
     _CHAINS[key] = (design.modules, chain)  # holding the modules keeps their ids unique
     if len(_CHAINS) > _CHAINS_MAX:
@@ -99,18 +108,21 @@ def evaluate(
 ) -> Evaluation:
     """Evaluate designs (Design, names, or a list of them) on tasks with the batched IK.
 
+    ik_config: the solver (default DEFAULT_IK: one start per target, then 8 for the failures).
     The solver works to the strictest tolerance among the tasks; `reached` is then judged per
     task with its own eps_p / eps_n. Lanes (design, task) run in chunks of at most `chunk`.
     num_slots: padded joint slots; None picks 8 when every design has at most 8 joints, else 15
-    (fewer slots: less work per iteration and a shorter compile). fixed_shapes: keep the full
-    padded sphere count instead of trimming it, so that calls on different designs share at
-    most two compilations (8 or 15 slots; for many small calls, e.g. every search's final check).
+    (fewer slots: less work per iteration and a shorter compile). Shapes come from a few fixed
+    buckets (slots 8 / 15, kinematics.SPHERE_BUCKETS, tasks.BOX_BUCKETS, lanes powers of two
+    from 64 to chunk), so calls on other designs and tasks reuse the compiled programs.
+    fixed_shapes: keep the full padded sphere count instead of its bucket (one program per slot
+    count whatever the designs; for many small calls, e.g. every search's final check).
     """
     ds = as_designs(library, designs)
     if chains is None:
         chains = _design_chains(ds, num_slots, fixed_shapes)
     key = jax.random.PRNGKey(0) if key is None else key
-    cfg = ik_config or IKConfig(restarts=8)
+    cfg = ik_config or DEFAULT_IK
     eps_p = np.asarray(tasks.eps_p, dtype=np.float64)
     eps_n = np.asarray(tasks.eps_n, dtype=np.float64)
     prm = ik_params or IKParams()
@@ -148,7 +160,8 @@ def _solve_lanes(
     S = int(np.asarray(stacked.lower).shape[-1])
     t_pos = np.asarray(tasks.position)
     t_dir = np.asarray(tasks.direction)
-    b_lo, b_hi, b_mask = (np.asarray(x) for x in (tasks.box_lo, tasks.box_hi, tasks.box_mask))
+    padded = pad_boxes(tasks)  # a box bucket: a few more or fewer obstacles share the program
+    b_lo, b_hi, b_mask = (np.asarray(x) for x in (padded.box_lo, padded.box_hi, padded.box_mask))
     lanes_d = np.repeat(np.arange(D), T)
     lanes_t = np.tile(np.arange(T), D)
     n = D * T

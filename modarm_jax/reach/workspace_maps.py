@@ -23,12 +23,12 @@ from types import SimpleNamespace
 import jax
 import numpy as np
 
-from modarm_jax.compiler import compile_chain
 from modarm_jax.host import check_int, tree_take
 from modarm_jax.ik import IKConfig, IKParams, IKResult, stage2_improves
 from modarm_jax.kinematics import Chain, trim_spheres
 from modarm_jax.library import Design, Library
 from modarm_jax.reach import sharding
+from modarm_jax.reach.evaluation import DEFAULT_IK, cached_chain
 from modarm_jax.reach.sharding import DEFAULT_CHUNK, Placement, Stage
 from modarm_jax.reach.targets import (
     WorkspaceError,
@@ -90,7 +90,7 @@ def _check_settings(library, design, targets, key, obstacles, chunk, devices, re
     elif isinstance(targets, int | np.integer) and not isinstance(targets, bool):
         region = np.stack([TASK_SPACE_LO, TASK_SPACE_HI])
     extra = obstacle_boxes(obstacles)
-    cfg = ik_config or IKConfig(restarts=8)
+    cfg = ik_config or DEFAULT_IK
     if cfg.restarts < 1 or cfg.iterations < 1:
         raise WorkspaceError(
             f"ik_config: restarts and iterations must be >= 1, got {cfg.restarts}, {cfg.iterations}"
@@ -150,7 +150,7 @@ def _scene(task_boxes, extra: np.ndarray, n: int) -> _Scene:
 def workspace_chain(design: Design, num_slots: int) -> Chain:
     """The design's chain as workspace_map solves it: num_slots joint slots, collision spheres
     trimmed to the used ones, float32 numpy leaves."""
-    return sharding.float32_tree(trim_spheres([compile_chain(design, num_slots=num_slots)])[0])
+    return sharding.float32_tree(trim_spheres([cached_chain(design, num_slots)])[0])
 
 
 def _chain_and_params(d: Design, num_slots, ik_params, ep, en) -> tuple[Chain, IKParams]:
@@ -388,7 +388,7 @@ def workspace_map(
     (their targets, tolerances and obstacles), or (positions [N,3] [m], directions [N,3]).
     obstacles: one shared scene added to every target (see `obstacle_boxes`); a target inside an
     obstacle is unreachable. key: PRNG key or int seed. Two IK stages as in ik.solve_two_stage:
-    every target with ik_config (default 8 restarts), then the failures again with
+    every target with ik_config (default DEFAULT_IK: one start), then the failures again with
     stage2_restarts / stage2_iterations (two_stage=False: stage 1 only). Target i always gets
     the IK starts of fold_in(stage key, i), so answers do not depend on chunk, padding, device
     count or which other targets run: the same key gives the same answers.

@@ -127,7 +127,9 @@ def _check_boxes(boxes: np.ndarray, field: str) -> None:
             )
 
 
-BOX_BUCKETS = (1, 4, 8, 16, 32, 64, 128, 256)  # padded obstacle counts: one compile per bucket
+# padded obstacle box counts, one compile each: up to 8 boxes (a few cubes), up to 64, the full
+# 8 x 8 x 4 grid; the collision check of 64 padded boxes costs little next to the DLS iterations
+BOX_BUCKETS = (8, 64, 256)
 
 
 def box_bucket(k: int) -> int:

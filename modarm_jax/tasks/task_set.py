@@ -20,7 +20,10 @@ from modarm_jax.tasks.obstacles import (
     _check_boxes,
 )
 
-__all__ = ["Tasks", "make_tasks"]
+__all__ = ["Tasks", "make_tasks", "TASK_BUCKETS", "task_bucket", "pad_tasks"]
+
+# padded task counts of the device programs: one compile per bucket, multiples of the last above
+TASK_BUCKETS = (8, 16, 32, 64)
 
 
 @struct.dataclass
@@ -149,3 +152,24 @@ def _box_arrays(boxes: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.nda
     for t, b in enumerate(boxes):
         box_lo[t, : len(b)], box_hi[t, : len(b)], box_mask[t, : len(b)] = b[:, 0], b[:, 1], True
     return box_lo, box_hi, box_mask
+
+
+def task_bucket(n: int) -> int:
+    """The padded number of tasks for n tasks: the next of TASK_BUCKETS, above them the next
+    multiple of the last."""
+    last = TASK_BUCKETS[-1]
+    return next((b for b in TASK_BUCKETS if b >= n), -(-n // last) * last)
+
+
+def pad_tasks(tasks: Tasks, n: int | None = None) -> Tasks:
+    """Tasks padded on the task axis to n tasks (None: task_bucket) with copies of task 0, so that
+    problems with a few more or fewer tasks share compilations; results of the copies are
+    dropped by the caller (the first len(tasks) rows are the tasks themselves)."""
+    T = len(tasks)
+    n = task_bucket(T) if n is None else n
+    if n < T:
+        raise TaskError(f"pad_tasks: n={n} is smaller than the {T} tasks")
+    if n == T:
+        return tasks
+    idx = np.concatenate([np.arange(T), np.zeros(n - T, np.int64)])
+    return jax.tree.map(lambda x: np.asarray(x)[idx], tasks)

@@ -78,24 +78,3 @@ def test_help_says_where_global_options_go(capsys):
         main(["--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert "modarm search TASKS.json --library DIR" in text and "wins" in text
-
-
-def test_compilation_cache_is_written_and_can_be_turned_off(tmp_path, monkeypatch):
-    import os
-    import subprocess
-    import sys
-
-    from helpers import ROOT
-
-    from modarm_jax.cli import compilation_cache_dir
-
-    monkeypatch.setenv("MODARM_CACHE_DIR", "")
-    assert compilation_cache_dir() is None
-    monkeypatch.delenv("MODARM_CACHE_DIR")
-    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
-    assert compilation_cache_dir() == tmp_path / "xdg" / "modarm_jax" / "xla"
-    env = dict(os.environ, MODARM_CACHE_DIR=str(tmp_path / "cache"))
-    cmd = [sys.executable, "-m", "modarm_jax.cli", "check", str(ROOT / DEMO_DESIGN),
-           str(ROOT / DEMO_TASKS), "--restarts", "2"]  # fmt: skip
-    subprocess.run(cmd, env=env, check=True, capture_output=True, timeout=600)
-    assert any((tmp_path / "cache").iterdir()), "no compilation was cached"

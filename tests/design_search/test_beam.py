@@ -20,7 +20,10 @@ def test_beam_search_follows_the_q_function(tiny_library, tasks, exhaustive):
     M = len(tiny_library.modules)
 
     def q_fn(partial, feats):  # hand-made: Q = 1 on the way to KNOWN, 0.5 elsewhere
-        assert feats.task.shape == (2, 6) and feats.occupancy.shape == (2, 8, 8, 4)
+        # the two tasks, padded by search to a task bucket with weight 0
+        T = feats.task.shape[0]
+        assert feats.task.shape == (T, 6) and feats.occupancy.shape == (T, 8, 8, 4)
+        assert np.allclose(np.asarray(feats.weight), [0.5, 0.5] + [0.0] * (T - 2))
         n = jnp.sum(partial >= 0, axis=1)
         prefix = jnp.all((partial == want[None]) | (partial < 0), axis=1)
         nxt = want[jnp.clip(n, 0, 14)]

@@ -73,3 +73,65 @@ def test_padding_slots_are_identities(library):
     np.testing.assert_allclose(ch.pos[4:], 0)
     assert not np.asarray(ch.active)[3:].any()
     np.testing.assert_allclose(ch.tool_rot, np.eye(3))
+
+
+@pytest.fixture(scope="module")
+def two_joint_tiny(tiny_library, tmp_path_factory):
+    """The tiny library declared with two joint slots per module (30 module slots)."""
+    import json
+    import shutil
+
+    from modarm_jax.library import load_library
+
+    folder = tmp_path_factory.mktemp("tiny2")
+    for f in tiny_library.path.glob("*.urdf"):
+        shutil.copy(f, folder)
+    (folder / "library.json").write_text(json.dumps({"max_joints_per_module": 2}))
+    return load_library(folder)
+
+
+@pytest.mark.parametrize("which", ["library", "two_joint_tiny"])
+def test_compact_chain_is_the_same_arm_on_fewer_slots(which, request):
+    from modarm_jax.kinematics import compact_chain
+
+    lib = request.getfixturevalue(which)
+    tables = module_tables(lib)
+    rng = np.random.default_rng(1)
+    compact = jax.jit(jax.vmap(compact_chain, in_axes=(0, None)), static_argnums=1)
+    designs = random_designs(lib, rng, 6, max_len=10)
+    idx = jnp.asarray(np.stack([design_indices(lib, d.names) for d in designs]))
+    full = jax.vmap(assemble_chain, in_axes=(None, 0))(tables, idx)
+    assert full.num_slots == 15 * tables.joints_per_module
+    small = compact(full, 8)
+    assert small.num_slots == 8
+    for i, d in enumerate(designs):
+        if d.num_joints > 8:
+            continue
+        one = jax.tree.map(lambda x, i=i: x[i], full)
+        two = jax.tree.map(lambda x, i=i: x[i], small)
+        act = np.asarray(one.active)
+        assert np.array_equal(np.asarray(two.active), np.arange(8) < d.num_joints)
+        assert np.array_equal(np.asarray(two.lower)[: d.num_joints], np.asarray(one.lower)[act])
+        for _ in range(3):
+            q = rng.uniform(-2.0, 2.0, d.num_joints).astype(np.float32)
+            q_full = np.zeros(one.num_slots, np.float32)
+            q_full[act] = q
+            q_small = np.zeros(8, np.float32)
+            q_small[: d.num_joints] = q
+            for a, b in zip(fk(one, q_full), fk(two, q_small), strict=True):
+                np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=2e-6)
+            np.testing.assert_allclose(
+                np.asarray(sphere_centres(one, q_full)),
+                np.asarray(sphere_centres(two, q_small)),
+                atol=2e-6,
+            )
+
+
+def test_search_slots_follow_the_longest_design(library, two_joint_tiny):
+    from modarm_jax.reach import search_slots
+
+    assert search_slots(module_tables(library)) == 15  # one slot per module: unchanged
+    assert search_slots(module_tables(library), max_modules=8) == 8
+    tables2 = module_tables(two_joint_tiny)
+    assert tables2.joints_per_module == 2
+    assert search_slots(tables2) == 15  # 30 module slots compacted to 15
