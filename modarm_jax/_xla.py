@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 import warnings
 
 __all__ = ["configure_xla", "merged_xla_flags", "XLA_LLVM_OPTIONS"]
@@ -56,9 +57,10 @@ def configure_xla() -> bool:
     new = merged_xla_flags(flags, _has_avx512())
     if new == flags:
         return True
-    from jax._src import xla_bridge  # a private module, used only to detect a live backend
-
-    if getattr(xla_bridge, "_backends", None):
+    # a backend can only exist once JAX is imported (xla_bridge: a private module, used only to
+    # detect a live backend)
+    xla_bridge = sys.modules.get("jax._src.xla_bridge")
+    if xla_bridge is not None and getattr(xla_bridge, "_backends", None):
         warnings.warn(
             "modarm_jax was imported after JAX created its backend, so its XLA settings "
             "(modarm_jax/_xla.py) are not applied; the IK may run 1.5-4x slower. Import "

@@ -10,6 +10,7 @@ off; a cache folder the user configured in JAX (JAX_COMPILATION_CACHE_DIR) is le
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable
 from contextlib import contextmanager
 from functools import partial
@@ -18,6 +19,7 @@ from pathlib import Path
 __all__ = ["cache_dir", "enable_compilation_cache", "cache_size", "count_compilations", "warm_up"]
 
 MIN_COMPILE_SECS = 0.2  # programs that compile faster are not worth a file
+_ENV_DIR = "JAX_COMPILATION_CACHE_DIR"
 
 
 def cache_dir() -> Path | None:
@@ -30,12 +32,19 @@ def cache_dir() -> Path | None:
     return Path(base) / "modarm_jax" / "xla"
 
 
+_SETTINGS = {
+    "jax_persistent_cache_min_compile_time_secs": MIN_COMPILE_SECS,
+    "jax_persistent_cache_min_entry_size_bytes": 0,
+}
+
+
 def enable_compilation_cache() -> Path | None:
     """Point JAX's persistent compilation cache at cache_dir() unless JAX already has one or it
-    is off; returns the folder in use (None: no cache, e.g. when the folder cannot be made)."""
-    import jax
-
-    current = jax.config.jax_compilation_cache_dir
+    is off; returns the folder in use (None: no cache, e.g. when the folder cannot be made).
+    Before JAX is imported this sets JAX's environment variables (so that importing
+    modarm_jax does not import JAX; child processes inherit them), after it JAX's config."""
+    jax = sys.modules.get("jax")
+    current = jax.config.jax_compilation_cache_dir if jax else os.environ.get(_ENV_DIR)
     if current:
         return Path(current)
     path = cache_dir()
@@ -45,9 +54,14 @@ def enable_compilation_cache() -> Path | None:
         path.mkdir(parents=True, exist_ok=True)
     except OSError:
         return None
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECS)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    if jax is None:
+        os.environ[_ENV_DIR] = str(path)
+        for name, value in _SETTINGS.items():
+            os.environ.setdefault(name.upper(), str(value))
+    else:
+        jax.config.update("jax_compilation_cache_dir", str(path))
+        for name, value in _SETTINGS.items():
+            jax.config.update(name, value)
     return path
 
 

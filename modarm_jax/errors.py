@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["ModarmError", "LibraryError", "DesignError", "TaskError"]
+__all__ = ["ModarmError", "LibraryError", "DesignError", "TaskError", "WorkspaceError"]
 
 
 class ModarmError(Exception):
@@ -19,3 +19,7 @@ class DesignError(ModarmError):
 
 class TaskError(ModarmError):
     """A task file or task array is malformed (names the field and value)."""
+
+
+class WorkspaceError(ModarmError):
+    """Bad input to the reachability evaluation (names the field and value)."""

@@ -265,8 +265,9 @@ def _add_search_parser(sub) -> None:
     s.add_argument("--checkpoint", help="ddqn: a run folder of `modarm train` (default: the "
                    "library's networks/ddqn_per, see --train-preset)")  # fmt: skip
     s.add_argument("--train-preset", default="bundled", choices=PresetChoices("bundled"),
-                   help="ddqn without --checkpoint: 'bundled' (default) uses the library's "
-                        "networks/ddqn_per; a preset trains a network on the tasks first")  # fmt: skip
+                   metavar="NAME", help="ddqn without --checkpoint: 'bundled' (default) uses the "
+                   "library's networks/ddqn_per; a preset trains a network on the tasks first "
+                   "(%(choices)s)")  # fmt: skip
     s.add_argument("--beam-width", type=int, default=16, help="ddqn: beam width (default 16)")
     s.add_argument("--refine", type=float, default=0.5,
                    help="ddqn: share of the budget for a local search toward lighter designs and a "

@@ -7,9 +7,9 @@ import argparse
 import sys
 
 from modarm_jax.cli.library_cmds import library_from_args
-from modarm_jax.cli.options import add_ik_options, ik_config_from_args
+from modarm_jax.cli.options import CHUNK, add_ik_options, ik_config_from_args
+from modarm_jax.errors import WorkspaceError
 from modarm_jax.host import check_int
-from modarm_jax.reach import DEFAULT_CHUNK, WorkspaceError
 
 
 def _check_args(args: argparse.Namespace):
@@ -71,7 +71,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from modarm_jax.tasks import load_tasks
 
     direction, region, eps_p, eps_n = _check_args(args)
-    cfg = ik_config_from_args(args)
+    cfg = ik_config_from_args(args, workspace=True)
     lib = library_from_args(args)
     design = load_design(args.design, lib)
     targets = load_tasks(args.tasks) if args.tasks else (args.targets or 10000)
@@ -117,8 +117,8 @@ def add_parsers(subparsers) -> None:
                    help="sampling box [m] (default: the task space -1,-1,0,1,1,1)")  # fmt: skip
     s.add_argument("--eps-p", type=float, default=0.1, help="position tolerance [m] (0.1)")
     s.add_argument("--eps-n", type=float, default=0.1, help="direction tolerance 1-n.n (0.1)")
-    s.add_argument("--chunk", type=int, default=DEFAULT_CHUNK,
-                   help=f"targets per device batch, all devices together ({DEFAULT_CHUNK})")  # fmt: skip
+    s.add_argument("--chunk", type=int, default=CHUNK,
+                   help=f"targets per device batch, all devices together ({CHUNK})")  # fmt: skip
     add_ik_options(s)
     s.add_argument("--devices", type=int, help="use the first N local devices (default: all)")
     s.add_argument("--heights", type=int, default=4, help="z slices in the pictures (4)")

@@ -11,9 +11,10 @@ from modarm_jax.host import check_int
 
 __all__: list[str] = []  # used by the command modules only
 
-# reach.DEFAULT_IK's values, repeated here so that `modarm --help` does not import JAX
-# (tests/cli/test_options.py checks they agree)
+# reach.DEFAULT_IK's values and reach.DEFAULT_CHUNK, repeated here so that building the parser
+# does not import JAX (tests/cli/test_options.py checks they agree)
 RESTARTS, STAGE2_RESTARTS, ITERATIONS = 1, 8, 96
+CHUNK = 4096
 
 
 def add_ik_options(parser: argparse.ArgumentParser) -> None:
@@ -27,21 +28,28 @@ def add_ik_options(parser: argparse.ArgumentParser) -> None:
                         help=f"DLS iterations per start in the first stage ({ITERATIONS})")  # fmt: skip
 
 
-def ik_config_from_args(args: argparse.Namespace):
-    """The IKConfig of the options, each checked (a ModarmError naming the option)."""
-    from modarm_jax.reach import DEFAULT_IK
+def ik_config_from_args(args: argparse.Namespace, workspace: bool = False):
+    """The IKConfig of the options, each checked (a ModarmError naming the option), over
+    reach.DEFAULT_IK (workspace: reach.WORKSPACE_IK, whose second stage keeps its own
+    iterations)."""
+    from modarm_jax.reach import DEFAULT_IK, WORKSPACE_IK
 
     restarts = check_int("--restarts", args.restarts, 1)
     stage2 = check_int("--stage2-restarts", args.stage2_restarts, 0)
     iterations = check_int("--iterations", args.iterations, 1)
+    base = WORKSPACE_IK if workspace else DEFAULT_IK
+    # DEFAULT_IK's second stage runs as many iterations as the first (one program)
+    its2 = base.stage2_iterations if workspace else iterations
     return dataclasses.replace(
-        DEFAULT_IK, restarts=restarts, stage2_restarts=stage2, iterations=iterations
-    )
+        base, restarts=restarts, stage2_restarts=stage2, iterations=iterations,
+        stage2_iterations=its2,
+    )  # fmt: skip
 
 
 class PresetChoices(Sequence):
     """argparse choices: `extra` then the names of rl.PRESETS, which loads the training code
-    only when an option's value is checked or the help is printed (not for every command)."""
+    only when an option's value is checked or the help is printed (not for every command; give
+    the option a metavar, or argparse lists the choices when the parser is built)."""
 
     def __init__(self, *extra: str):
         self.extra = extra

@@ -87,8 +87,8 @@ def add_parsers(subparsers) -> None:
     """Register `train`."""
     s = subparsers.add_parser("train", help="train the DQN / DDQN / DDQN+PER design policy")
     s.add_argument("--preset", choices=PresetChoices(), default="paper",
-                   help="paper: 1 env, Table 3; paper16: 16 envs, same 15k env steps; tiny: "
-                   "a smoke test")  # fmt: skip
+                   metavar="NAME", help="%(choices)s; paper: 1 env, Table 3; paper16: 16 envs, "
+                   "same 15k env steps; tiny: a smoke test")  # fmt: skip
     s.add_argument("--algo", choices=[*ALGOS, "all"], default="ddqn_per",
                    help="all: the three into OUT/<algo>/, figures side by side in OUT/")  # fmt: skip
     s.add_argument("--seed", type=int, default=0)

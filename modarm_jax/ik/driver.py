@@ -226,30 +226,25 @@ def solve_two_stage(
     params: IKParams = IKParams(),  # noqa: B008
 ) -> IKResult:
     """`solve`, then re-solve the failed targets with config.stage2_restarts starts (host-side;
-    none when stage2_restarts or stage2_iterations is 0).
+    none when stage2_restarts or stage2_iterations is 0). Returns numpy-backed arrays.
 
-    The failures are padded to a power-of-two batch (at least config.stage2_min_batch) so that
-    repeated calls reuse a few compiled shapes. Returns numpy-backed arrays.
+    When stage2_iterations equals iterations and stage2_restarts is a multiple of restarts, the
+    second stage runs on the first stage's compiled program: each failed target becomes
+    stage2_restarts / restarts lanes of the first stage's batch size (the best lane per target
+    wins), so a call compiles one program, not two. Otherwise the failures are padded to a
+    power-of-two batch (at least config.stage2_min_batch) of a second program.
     """
     k1, k2 = jax.random.split(key)
     res = jax.device_get(solve(chain, target_pos, target_dir, k1, boxes, config, params))
     fail = np.flatnonzero(~np.asarray(res.reached))
     if fail.size == 0 or config.stage2_restarts < 1 or config.stage2_iterations < 1:
         return res
-    m = max(config.stage2_min_batch, 1 << int(np.ceil(np.log2(fail.size))))
-    idx = np.concatenate([fail, np.full(m - fail.size, fail[0])])
-    per_target = np.ndim(chain.lower) == 2
-    ch2 = tree_take(chain, idx) if per_target else chain
-    bx2 = None
-    if boxes is not None:
-        bx2 = tree_take(boxes, idx) if np.ndim(boxes.mask) == 2 else boxes
-    cfg2 = dataclasses.replace(
-        config, restarts=config.stage2_restarts, iterations=config.stage2_iterations
+    same = (
+        config.stage2_iterations == config.iterations
+        and config.stage2_restarts % config.restarts == 0
     )
-    tp, td = np.asarray(target_pos)[idx], np.asarray(target_dir)[idx]
-    res2 = jax.device_get(solve(ch2, tp, td, k2, bx2, cfg2, params))
-    res2 = tree_take(res2, slice(0, fail.size))
-
+    stage2 = _stage2_as_lanes if same else _stage2_program
+    res2 = stage2(chain, target_pos, target_dir, k2, boxes, config, params, fail)
     better = stage2_improves(tree_take(res, fail), res2, params.eps_p, params.eps_n)
 
     def merge(a, b):
@@ -258,3 +253,47 @@ def solve_two_stage(
         return a
 
     return jax.tree.map(merge, res, res2)
+
+
+def _lanes_inputs(chain, target_pos, target_dir, boxes, idx):
+    """The chain (per target or shared), targets and boxes of the lanes idx."""
+    ch = tree_take(chain, idx) if np.ndim(chain.lower) == 2 else chain
+    bx = None
+    if boxes is not None:
+        bx = tree_take(boxes, idx) if np.ndim(boxes.mask) == 2 else boxes
+    return ch, np.asarray(target_pos)[idx], np.asarray(target_dir)[idx], bx
+
+
+def _stage2_program(chain, target_pos, target_dir, key, boxes, config, params, fail):
+    """The failures re-solved by a second program (stage2_restarts x stage2_iterations),
+    padded to a power-of-two batch of at least stage2_min_batch."""
+    m = max(config.stage2_min_batch, 1 << int(np.ceil(np.log2(fail.size))))
+    idx = np.concatenate([fail, np.full(m - fail.size, fail[0])])
+    ch, tp, td, bx = _lanes_inputs(chain, target_pos, target_dir, boxes, idx)
+    cfg2 = dataclasses.replace(
+        config, restarts=config.stage2_restarts, iterations=config.stage2_iterations
+    )
+    res2 = jax.device_get(solve(ch, tp, td, key, bx, cfg2, params))
+    return tree_take(res2, slice(0, fail.size))
+
+
+def _stage2_as_lanes(chain, target_pos, target_dir, key, boxes, config, params, fail):
+    """The failures re-solved on the first stage's program: k = stage2_restarts / restarts
+    lanes per failed target, in calls of the first stage's batch size (call c: fold_in(key,
+    c)); per target the first reached lane, else the one with the smallest error, preferring
+    lanes inside the limits and collision-free (as `solve` picks among restarts)."""
+    k, B = config.stage2_restarts // config.restarts, int(np.shape(target_pos)[0])
+    lanes = np.repeat(fail, k)
+    parts = []
+    for c, s in enumerate(range(0, lanes.size, B)):
+        idx = lanes[s : s + B]
+        idx = np.concatenate([idx, np.full(B - idx.size, idx[0])])
+        ch, tp, td, bx = _lanes_inputs(chain, target_pos, target_dir, boxes, idx)
+        r = jax.device_get(solve(ch, tp, td, jax.random.fold_in(key, c), bx, config, params))
+        parts.append(tree_take(r, slice(0, min(B, lanes.size - s))))
+    res = jax.tree.map(lambda *xs: np.concatenate(xs).reshape(fail.size, k, *xs[0].shape[1:]),
+                       *parts)  # fmt: skip
+    err = np.maximum(res.pos_err / params.eps_p, res.dir_err / params.eps_n)
+    penalty = np.where(res.within_limits & res.collision_free, 0.0, 1e6)
+    best = np.argmin(np.where(res.reached, -1.0, err + penalty), axis=1)
+    return jax.tree.map(lambda x: x[np.arange(fail.size), best], res)

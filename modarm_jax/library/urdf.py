@@ -23,6 +23,7 @@ from modarm_jax.library.modules import (
     Module,
     PathJoint,
 )
+from modarm_jax.library.parse_cache import cached_module, keep_module
 
 __all__ = ["load_module"]
 
@@ -70,8 +71,22 @@ def _revolute_rot(axis: np.ndarray, q: float) -> np.ndarray:
 
 
 def load_module(path: str | Path, max_joints: int = 1) -> Module:
-    """Load one module URDF and check the interface convention; raises LibraryError."""
+    """Load one module URDF and check the interface convention; raises LibraryError. A module
+    parsed before from the same bytes comes from the parse cache (library/parse_cache.py)."""
     path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise _err(path, "file", f"cannot read ({e})") from None
+    module = cached_module(data, max_joints, path)
+    if module is None:
+        module = _parse_module(path, max_joints)
+        keep_module(data, max_joints, module)
+    return module
+
+
+def _parse_module(path: Path, max_joints: int) -> Module:
+    """Parse and check one module URDF (yourdfpy)."""
     urdf = _load_urdf(path)
     robot = urdf.robot
     name = path.stem  # the file name is the module name (robot name is informational)

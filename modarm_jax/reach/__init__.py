@@ -13,7 +13,6 @@ from modarm_jax.reach.batch import (
 from modarm_jax.reach.evaluation import DEFAULT_IK, Evaluation, cached_chain, evaluate
 from modarm_jax.reach.sharding import DEFAULT_CHUNK
 from modarm_jax.reach.targets import (
-    WorkspaceError,
     check_positive,
     load_obstacles,
     obstacle_boxes,
@@ -22,7 +21,7 @@ from modarm_jax.reach.targets import (
     random_obstacles,
     sample_targets,
 )
-from modarm_jax.reach.workspace_maps import workspace_map
+from modarm_jax.reach.workspace_maps import WORKSPACE_IK, workspace_map
 from modarm_jax.reach.workspace_report import format_summary, plot_slices, write_report
 from modarm_jax.reach.workspace_result import Reachability, slice_maps, summarize
 
@@ -40,7 +39,6 @@ __all__ = [
     "evaluate",
     "cached_chain",
     "DEFAULT_CHUNK",
-    "WorkspaceError",
     "check_positive",
     "parse_direction",
     "parse_region",
@@ -48,6 +46,7 @@ __all__ = [
     "obstacle_boxes",
     "random_obstacles",
     "load_obstacles",
+    "WORKSPACE_IK",
     "workspace_map",
     "plot_slices",
     "write_report",

@@ -21,11 +21,12 @@ from modarm_jax.tasks import Tasks, inside_boxes, pad_boxes
 
 __all__ = ["DEFAULT_IK", "Evaluation", "evaluate", "cached_chain"]
 
-# The default solver of evaluate, `modarm check` and `modarm evaluate`: one re-seeded start per
-# target, then 8 starts for the failures only (ik.solve_two_stage). On forward-kinematics
-# targets it reaches the share 8 starts for every target reach, at several times the targets/s
-# (experiments/bench_evaluate.py --defaults).
-DEFAULT_IK = IKConfig()
+# The default solver of evaluate and `modarm check`: one re-seeded start per target, then 8
+# starts for the failures only (ik.solve_two_stage), with the first stage's iterations so the
+# second stage runs on the first stage's program (one compile per call, not two). On
+# forward-kinematics targets it reaches the share 8 starts for every target reach, at several
+# times the targets/s (experiments/bench_evaluate.py --defaults).
+DEFAULT_IK = IKConfig(stage2_iterations=IKConfig().iterations)
 
 
 @dataclasses.dataclass

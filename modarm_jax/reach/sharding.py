@@ -14,9 +14,9 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from modarm_jax.errors import WorkspaceError
 from modarm_jax.host import check_int
 from modarm_jax.ik import Boxes, IKConfig, solve
-from modarm_jax.reach.targets import WorkspaceError
 
 __all__ = ["DEFAULT_CHUNK"]
 

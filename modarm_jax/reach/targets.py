@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from modarm_jax.errors import ModarmError, TaskError
+from modarm_jax.errors import TaskError, WorkspaceError
 from modarm_jax.host import check_int, read_json
 from modarm_jax.tasks import (
     BASE_KEEPOUT,
@@ -26,7 +26,6 @@ from modarm_jax.tasks import (
 )
 
 __all__ = [
-    "WorkspaceError",
     "check_positive",
     "parse_direction",
     "parse_region",
@@ -37,10 +36,6 @@ __all__ = [
 ]
 
 _SAMPLE_BLOCK = 8192  # targets per sampling call: one fixed shape, so prefixes are bit-stable
-
-
-class WorkspaceError(ModarmError):
-    """Bad input to the reachability evaluation (names the field and value)."""
 
 
 # ---------------------------------------------------------------------------------- inputs

@@ -28,7 +28,7 @@ from modarm_jax.ik import IKConfig, IKParams, IKResult, stage2_improves
 from modarm_jax.kinematics import Chain, trim_spheres
 from modarm_jax.library import Design, Library
 from modarm_jax.reach import sharding
-from modarm_jax.reach.evaluation import DEFAULT_IK, cached_chain
+from modarm_jax.reach.evaluation import cached_chain
 from modarm_jax.reach.sharding import DEFAULT_CHUNK, Placement, Stage
 from modarm_jax.reach.targets import (
     WorkspaceError,
@@ -50,7 +50,12 @@ from modarm_jax.tasks import (
     pad_box_arrays,
 )
 
-__all__ = ["workspace_map"]
+__all__ = ["WORKSPACE_IK", "workspace_map"]
+
+# The default solver of workspace_map (`modarm evaluate`): one re-seeded start per target, then
+# 8 starts x 48 iterations for the failures (a second program; many random targets fail, so a
+# shorter second stage pays here)
+WORKSPACE_IK = IKConfig()
 
 
 @dataclasses.dataclass
@@ -90,7 +95,7 @@ def _check_settings(library, design, targets, key, obstacles, chunk, devices, re
     elif isinstance(targets, int | np.integer) and not isinstance(targets, bool):
         region = np.stack([TASK_SPACE_LO, TASK_SPACE_HI])
     extra = obstacle_boxes(obstacles)
-    cfg = ik_config or DEFAULT_IK
+    cfg = ik_config or WORKSPACE_IK
     if cfg.restarts < 1 or cfg.iterations < 1:
         raise WorkspaceError(
             f"ik_config: restarts and iterations must be >= 1, got {cfg.restarts}, {cfg.iterations}"
@@ -388,7 +393,7 @@ def workspace_map(
     (their targets, tolerances and obstacles), or (positions [N,3] [m], directions [N,3]).
     obstacles: one shared scene added to every target (see `obstacle_boxes`); a target inside an
     obstacle is unreachable. key: PRNG key or int seed. Two IK stages as in ik.solve_two_stage:
-    every target with ik_config (default DEFAULT_IK: one start), then the failures again with
+    every target with ik_config (default WORKSPACE_IK: one start), then the failures again with
     stage2_restarts / stage2_iterations (two_stage=False: stage 1 only). Target i always gets
     the IK starts of fold_in(stage key, i), so answers do not depend on chunk, padding, device
     count or which other targets run: the same key gives the same answers.

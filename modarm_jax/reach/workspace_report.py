@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from modarm_jax.errors import WorkspaceError
 from modarm_jax.host import format_table, to_jsonable
-from modarm_jax.reach.targets import WorkspaceError
 from modarm_jax.reach.workspace_result import Reachability
 
 __all__ = ["plot_slices", "write_report", "format_summary"]

@@ -7,8 +7,8 @@ import dataclasses
 
 import numpy as np
 
+from modarm_jax.errors import WorkspaceError
 from modarm_jax.host import check_int, to_jsonable
-from modarm_jax.reach.targets import WorkspaceError
 
 __all__ = ["Reachability", "summarize", "slice_maps"]
 

@@ -6,7 +6,8 @@ import jax
 import numpy as np
 import pytest
 
-from modarm_jax.reach import WorkspaceError, sharding
+from modarm_jax.errors import WorkspaceError
+from modarm_jax.reach import sharding
 
 
 def test_stage_batch_is_a_power_of_two_multiple_of_the_devices_capped_by_the_chunk():
