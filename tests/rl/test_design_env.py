@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from helpers import mujoco_fk
 from urdfs import active, base, gripper, link, write_library
 
 from modarm_jax import make_tasks
@@ -108,19 +109,25 @@ def test_batched_reach_equals_vmapped_reach(tiny_library):
     ee = [i for i, m in enumerate(lib.modules) if m.end_effector][0]
     bases = [i for i, m in enumerate(lib.modules) if m.kind == "base"]
     body = [i for i, m in enumerate(lib.modules) if m.kind != "base" and not m.end_effector]
-    K = 6
-    mods = np.full((K, 15), -1, np.int32)
+    K, N = 6, 8  # designs of up to 8 modules (the batched solve unrolls N x J joint slots)
+    mods = np.full((K, N), -1, np.int32)
     for k in range(K):
-        seq = [rng.choice(bases), *rng.choice(body, rng.integers(2, 7)), ee]
+        seq = [rng.choice(bases), *rng.choice(body, rng.integers(2, N - 1)), ee]
         mods[k, : len(seq)] = seq
-    pos = jnp.asarray(rng.uniform([-0.5, -0.5, 0.0], [0.5, 0.5, 1.0], (K, 3)), jnp.float32)
+    pos = rng.uniform([-0.5, -0.5, 0.0], [0.5, 0.5, 1.0], (K, 3))
     d = rng.normal(size=(K, 3))
-    d = jnp.asarray(d / np.linalg.norm(d, axis=1, keepdims=True), jnp.float32)
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    for k in range(0, K, 2):  # every other target on its design's tool pose at q = 0
+        names = [lib.names[i] for i in mods[k] if i >= 0]
+        nq = mujoco.MjModel.from_xml_string(design_mjcf(lib.design(names))).nq
+        pos[k], d[k] = mujoco_fk(lib, names, np.zeros(nq))
+    pos, d = jnp.asarray(pos, jnp.float32), jnp.asarray(d, jnp.float32)
     occ = jnp.asarray(rng.random((K, 8, 8, 4)) < np.linspace(0, 0.3, K)[:, None, None, None])
     keys = jax.random.split(jax.random.key(3), K)
-    prm = EnvParams(eps_p=0.3, eps_n=0.5)  # loose, so that both answers occur
+    prm = EnvParams(eps_p=0.3, eps_n=0.5)  # loose
     one = jax.jit(jax.vmap(make_reach_fn(tables, cfg), in_axes=(0, 0, 0, 0, 0, None)))
     batch = jax.jit(make_reach_batch_fn(tables, cfg))
     a = np.asarray(one(keys, jnp.asarray(mods), pos, d, occ, prm))
     b = np.asarray(batch(keys, jnp.asarray(mods), pos, d, occ, prm))
     np.testing.assert_array_equal(a, b)
+    assert a.any() and not a.all()  # both answers occur
