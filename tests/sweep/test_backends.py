@@ -59,6 +59,7 @@ def test_ctrl_c_keeps_finished_blocks_and_the_rerun_trains_the_rest(
         assert resumed[k]["rounds"] == local[k]["rounds"] and resumed[k]["eval"] == local[k]["eval"]
 
 
+@pytest.mark.slow  # Ray start-up and workers: ~40 s; the local backend's plumbing is tested above
 @pytest.mark.filterwarnings("ignore:os.fork")  # Ray starts its processes with fork + exec
 def test_ray_backend_equals_local(local_run, run_tiny, records, tmp_path):
     pytest.importorskip("ray")
