@@ -19,6 +19,7 @@ from modarm_jax.rl import (
     EnvParams,
     HParams,
     TrainConfig,
+    compiler_options,
     epsilon,
     greedy_design,
     make_env,
@@ -132,12 +133,15 @@ def test_vmap_over_seeds_and_hparams_equals_single_point(toy):
     hps = jax.tree.map(lambda x: jnp.stack([jnp.asarray(x)] * 2), HP)
     hps = hps.replace(learning_rate=jnp.array([1e-3, 3e-3]), gamma=jnp.array([0.9, 0.95]))
     keys = jax.random.split(jax.random.key(1), 2)
-    batched = jax.jit(jax.vmap(jax.vmap(train, in_axes=(0, None)), in_axes=(None, 0)))
+    opts = compiler_options()  # run_training's XLA options (LLVM -O1 on CPU: faster compile)
+    batched = jax.jit(
+        jax.vmap(jax.vmap(train, in_axes=(0, None)), in_axes=(None, 0)), compiler_options=opts
+    )
     state_b, metrics_b = batched(keys, hps)
     assert metrics_b["loss"].shape == (2, 2, SMALL.num_iterations)
     assert bool(jnp.all(metrics_b["learned"][..., -1]))
     point = jax.tree.map(lambda x: x[1], hps)
-    state_1, metrics_1 = jax.jit(train)(keys[0], point)
+    state_1, metrics_1 = jax.jit(train, compiler_options=opts)(keys[0], point)
     for a, b in zip(jax.tree.leaves(state_1.params), jax.tree.leaves(state_b.params), strict=True):
         np.testing.assert_allclose(a, b[1, 0], rtol=1e-4, atol=1e-6)
     np.testing.assert_array_equal(metrics_1["episodes"], metrics_b["episodes"][1, 0])
