@@ -5,6 +5,9 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-core
 EXTRAS_STAMP := $(VENV)/.installed-bench
 PYTEST_ARGS ?=
+# test processes (pytest-xdist; one file per process at a time, so module fixtures compile once)
+TEST_WORKERS ?= 2
+XDIST := -n $(TEST_WORKERS) --dist loadfile
 GRID ?= experiments/sweeps/paper.toml
 SWEEP_ARGS ?=
 
@@ -32,10 +35,10 @@ demo: $(STAMP)
 		--json out/demo/check.json
 
 test: $(STAMP)
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest $(XDIST) $(PYTEST_ARGS)
 
 test-all: $(STAMP)
-	$(PY) -m pytest --runslow --runperf $(PYTEST_ARGS)
+	$(PY) -m pytest $(XDIST) --runslow --runperf $(PYTEST_ARGS)
 
 test-perf: $(STAMP)
 	$(PY) -m pytest --runperf -m perf $(PYTEST_ARGS)

@@ -175,12 +175,17 @@ def assemble_chain(tables: ModuleTables, modules: jax.Array) -> Chain:
 
 
 def _zero_angle_frames(chain: Chain) -> tuple[jax.Array, jax.Array]:
-    """The frames F_0..F_S of a chain at q = 0: rotations [S+1,3,3], origins [S+1,3] [m]."""
-    R, p = [jnp.eye(3, dtype=chain.rot.dtype)], [jnp.zeros(3, chain.pos.dtype)]
-    for k in range(chain.num_slots):
-        p.append(p[-1] + R[-1] @ chain.pos[k])
-        R.append(R[-1] @ chain.rot[k])
-    return jnp.stack(R), jnp.stack(p)
+    """The frames F_0..F_S of a chain at q = 0: rotations [S+1,3,3], origins [S+1,3] [m] (a scan:
+    a short program for any slot count)."""
+
+    def step(frame, X):
+        R, p = frame
+        new = (R @ X[0], p + R @ X[1])
+        return new, new
+
+    first = (jnp.eye(3, dtype=chain.rot.dtype), jnp.zeros(3, chain.pos.dtype))
+    _, (R, p) = jax.lax.scan(step, first, (chain.rot, chain.pos))
+    return jnp.concatenate([first[0][None], R]), jnp.concatenate([first[1][None], p])
 
 
 def compact_chain(chain: Chain, num_slots: int) -> Chain:

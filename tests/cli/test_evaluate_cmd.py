@@ -14,6 +14,7 @@ from modarm_jax.cli import main
 from modarm_jax.reach import obstacle_boxes
 
 
+@pytest.mark.slow  # a workspace map and its pictures (~20 s); test_cli_task_file runs the command
 def test_cli_writes_summary_and_pngs(tmp_path, capsys):
     obs = tmp_path / "obstacles.json"
     obs.write_text(json.dumps({"cubes": CUBE}))

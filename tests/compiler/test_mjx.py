@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from modarm_jax.compiler import compile_chain, mjx_tool_pose, template_mjx_model
 from modarm_jax.kinematics import fk, stack_chains
@@ -12,6 +13,7 @@ from modarm_jax.kinematics import fk, stack_chains
 SLOTS = 6  # small template keeps the MJX compile short
 
 
+@pytest.mark.slow  # MJX kinematics compile (~18 s)
 def test_mjx_kinematics_matches_unrolled_fk(designs):
     chains = stack_chains([compile_chain(d, num_slots=SLOTS) for d in designs])
     mx = template_mjx_model(SLOTS)

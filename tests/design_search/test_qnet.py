@@ -8,6 +8,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from helpers import MAXM
 
 from modarm_jax.design_search import beam_search, network_q_fn
@@ -19,6 +20,7 @@ from modarm_jax.tasks import make_tasks
 N = 16
 
 
+@pytest.mark.slow  # 16 designs x 16 tasks on the bundled library (~15-45 s)
 def test_bundled_network_builds_designs_that_reach_random_targets(library):
     params, ck = load_params(library.path / "networks" / "ddqn_per", library)
     assert ck.module_names == list(library.names)

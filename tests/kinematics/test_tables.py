@@ -90,6 +90,23 @@ def two_joint_tiny(tiny_library, tmp_path_factory):
     return load_library(folder)
 
 
+def _np_pose_and_spheres(chain, q):
+    """float64 numpy forward kinematics of one chain (the Chain docstring's frames): the tool
+    pose (position, rotation) and the world centres of the spheres."""
+    R, p = [np.eye(3)], [np.zeros(3)]
+    for k in range(chain.num_slots):
+        c, s_ = np.cos(q[k]), np.sin(q[k])
+        Rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+        p.append(p[-1] + R[-1] @ np.asarray(chain.pos[k], np.float64))
+        R.append(R[-1] @ np.asarray(chain.rot[k], np.float64) @ Rz)
+    tool_p = p[-1] + R[-1] @ np.asarray(chain.tool_pos, np.float64)
+    tool_R = R[-1] @ np.asarray(chain.tool_rot, np.float64)
+    slot = np.asarray(chain.sphere_slot)
+    sph = np.asarray(chain.sphere_pos, np.float64)
+    centres = np.stack([p[f] + R[f] @ x for f, x in zip(slot, sph, strict=True)])
+    return tool_p, tool_R, centres[np.asarray(chain.sphere_radius) > 0]
+
+
 @pytest.mark.parametrize("which", ["library", "two_joint_tiny"])
 def test_compact_chain_is_the_same_arm_on_fewer_slots(which, request):
     from modarm_jax.kinematics import compact_chain
@@ -97,34 +114,30 @@ def test_compact_chain_is_the_same_arm_on_fewer_slots(which, request):
     lib = request.getfixturevalue(which)
     tables = module_tables(lib)
     rng = np.random.default_rng(1)
-    compact = jax.jit(jax.vmap(compact_chain, in_axes=(0, None)), static_argnums=1)
-    designs = random_designs(lib, rng, 6, max_len=10)
+    designs = [d for d in random_designs(lib, rng, 12, max_len=9) if d.num_joints <= 8][:4]
     idx = jnp.asarray(np.stack([design_indices(lib, d.names) for d in designs]))
-    full = jax.vmap(assemble_chain, in_axes=(None, 0))(tables, idx)
-    assert full.num_slots == 15 * tables.joints_per_module
-    small = compact(full, 8)
-    assert small.num_slots == 8
+
+    @jax.jit
+    def chains(tables, idx):
+        full = jax.vmap(assemble_chain, in_axes=(None, 0))(tables, idx)
+        return full, jax.vmap(compact_chain, in_axes=(0, None))(full, 8)
+
+    full, small = chains(tables, idx)
+    assert full.num_slots == 15 * tables.joints_per_module and small.num_slots == 8
     for i, d in enumerate(designs):
-        if d.num_joints > 8:
-            continue
-        one = jax.tree.map(lambda x, i=i: x[i], full)
-        two = jax.tree.map(lambda x, i=i: x[i], small)
-        act = np.asarray(one.active)
-        assert np.array_equal(np.asarray(two.active), np.arange(8) < d.num_joints)
-        assert np.array_equal(np.asarray(two.lower)[: d.num_joints], np.asarray(one.lower)[act])
-        for _ in range(3):
-            q = rng.uniform(-2.0, 2.0, d.num_joints).astype(np.float32)
-            q_full = np.zeros(one.num_slots, np.float32)
+        one, two = (jax.tree.map(lambda x, i=i: np.asarray(x[i]), c) for c in (full, small))
+        act = one.active
+        assert np.array_equal(two.active, np.arange(8) < d.num_joints)
+        assert np.array_equal(two.lower[: d.num_joints], one.lower[act])
+        for _ in range(3):  # the same tool pose and sphere centres at random joint values
+            q = rng.uniform(-2.0, 2.0, d.num_joints)
+            q_full = np.zeros(one.num_slots)
             q_full[act] = q
-            q_small = np.zeros(8, np.float32)
+            q_small = np.zeros(8)
             q_small[: d.num_joints] = q
-            for a, b in zip(fk(one, q_full), fk(two, q_small), strict=True):
-                np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=2e-6)
-            np.testing.assert_allclose(
-                np.asarray(sphere_centres(one, q_full)),
-                np.asarray(sphere_centres(two, q_small)),
-                atol=2e-6,
-            )
+            for a, b in zip(_np_pose_and_spheres(one, q_full), _np_pose_and_spheres(two, q_small),
+                            strict=True):  # fmt: skip
+                np.testing.assert_allclose(a, b, atol=2e-6)
 
 
 def test_search_slots_follow_the_longest_design(library, two_joint_tiny):

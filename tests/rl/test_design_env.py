@@ -99,6 +99,7 @@ def test_greedy_policy_builds_the_enumerated_optimum(tmp_path):
     )
 
 
+@pytest.mark.slow  # two reach programs of the env (~25 s)
 def test_batched_reach_equals_vmapped_reach(tiny_library):
     """The env's batched reach test (one solve over K per-lane chains) gives exactly the
     answers of vmapping the one-design reach test, obstacles and per-design keys included."""

@@ -127,6 +127,7 @@ def test_same_seed_same_result(toy, learned):
     ]
 
 
+@pytest.mark.slow  # compiles the vmapped training program (~30 s)
 def test_vmap_over_seeds_and_hparams_equals_single_point(toy):
     _, _, env = toy
     train = make_train(SMALL, env)

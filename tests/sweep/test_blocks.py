@@ -30,6 +30,7 @@ def toy_env():
     return make_env(table, make_toy_reach_fn(table, lengths), num_slots=6)
 
 
+@pytest.mark.slow  # compiles a vmapped block and a single run (~30 s)
 def test_vmapped_points_equal_the_same_points_trained_alone(toy_env):
     hps = [
         HParams(learning_rate=1e-3, alpha=0.6, eps_decay=1e-2),
