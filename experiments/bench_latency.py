@@ -12,12 +12,12 @@ command):
   two-joint  modarm --library DIR search TASKS --method ga --budget 200 on a library of
            two-joint modules (--two-joint-library, e.g. Timor's IMPROV imported with
            `modarm library import`): wall time and peak resident memory, cold
-With --old DIR (a checkout of a former version, run with PYTHONPATH=DIR) every case runs for
+With --old DIR (a checkout of a former version, run from DIR) every case runs for
 both versions in the same run, side by side. Writes experiments/results/latency_bench.json and
 prints a markdown table.
 
     python experiments/bench_latency.py [--old DIR] [--repeats 3] [--cases import check ...]
-        [--two-joint-library DIR] [--timeout 600]
+        [--old-repeats N] [--two-joint-library DIR] [--timeout 600]
 """
 
 from __future__ import annotations
@@ -77,12 +77,27 @@ print("RESULT " + json.dumps(rows))
 """
 
 
+# runs a former checkout: its folder first on sys.path, the editable install's finder dropped
+LAUNCH = (
+    "import runpy, sys; sys.path.insert(0, sys.argv.pop(1)); "
+    "sys.meta_path[:] = [f for f in sys.meta_path if 'editable' not in repr(f).lower()]; "
+    "what = sys.argv.pop(1); "
+    "exec(what) if what.startswith('#') else runpy.run_module(what, run_name='__main__')"
+)
+
+
 def _env(code: str | None, cache: str) -> dict:
     env = dict(os.environ, MODARM_CACHE_DIR=cache)
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    if code:
-        env["PYTHONPATH"] = code
     return env
+
+
+def _py(code: str | None, module: str | None = None, source: str | None = None) -> list[str]:
+    """The interpreter running `module` (as -m) or `source` (as -c) of this version or of the
+    checkout `code`."""
+    if code is None:
+        return [sys.executable, "-m", module] if module else [sys.executable, "-c", source or ""]
+    return [sys.executable, "-c", LAUNCH, code, module or "#\n" + (source or "")]
 
 
 def _run(cmd: list[str], env: dict, timeout: float) -> dict:
@@ -121,19 +136,19 @@ def _hwm(pid: int) -> float:
 
 
 def _cli(code: str | None) -> list[str]:
-    return [sys.executable, "-m", "modarm_jax.cli"]
+    return _py(code, module="modarm_jax.cli")
 
 
 def _command(case: str, code: str | None, out: str, lib2: str | None) -> list[str]:
     if case == "import":
-        return [sys.executable, "-c", "import modarm_jax"]
+        return _py(code, source="import modarm_jax")
     if case == "check":
         return [*_cli(code), "check", DESIGN, TASKS]
     if case == "search":
         return [*_cli(code), "search", TASKS, "--method", "ddqn", "--budget", "500", "--seed", "0",
                 "--no-progress", "--out", out]  # fmt: skip
     if case == "calls":
-        return [sys.executable, "-c", CALLS_SCRIPT]
+        return _py(code, source=CALLS_SCRIPT)
     assert lib2
     return [*_cli(code), "--library", lib2, "search", TASKS, "--method", "ga", "--budget", "200",
             "--seed", "0", "--no-progress", "--no-render", "--out", out]  # fmt: skip
@@ -148,23 +163,23 @@ def _warm(code: str | None, case: str, cache: str, tmp: str, timeout: float) -> 
 
 
 def bench_case(case: str, code: str | None, repeats: int, lib2, timeout: float) -> dict:
-    """The case's cold and warm runs for one version (code: its PYTHONPATH, None: this one)."""
+    """The case's cold runs (each on an empty cache) and warm runs (on one cache filled once by
+    `modarm warmup`) for one version (code: its PYTHONPATH, None: this one)."""
     res: dict = {"cold": [], "warm": []}
-    for rep in range(repeats if case != "two-joint" else 1):
-        with tempfile.TemporaryDirectory() as tmp:
-            cache = f"{tmp}/cache"
-            r = _run(_command(case, code, f"{tmp}/out", lib2), _env(code, cache), timeout)
-            res["cold"].append(r)
-            if case in ("two-joint", "calls"):
-                continue
-            _warm(code, case, cache, tmp, timeout)
-            res["warm"].append(_run(_command(case, code, f"{tmp}/out2", lib2), _env(code, cache),
+    cold_only = case in ("two-joint", "calls", "import")
+    with tempfile.TemporaryDirectory() as tmp:
+        for rep in range(1 if case == "two-joint" else repeats):
+            cache = f"{tmp}/cold{rep}"
+            res["cold"].append(_run(_command(case, code, f"{tmp}/out", lib2), _env(code, cache),
                                     timeout))  # fmt: skip
-        print(
-            f"  {case} ({'former' if code else 'this'} version) run {rep + 1}: "
-            + ", ".join(f"{k} {v[-1]['s']:.1f} s" for k, v in res.items() if v),
-            flush=True,
-        )
+        if not cold_only:
+            _warm(code, case, f"{tmp}/warm", tmp, timeout)
+            for rep in range(repeats):
+                res["warm"].append(_run(_command(case, code, f"{tmp}/out{rep}", lib2),
+                                        _env(code, f"{tmp}/warm"), timeout))  # fmt: skip
+    print(f"  {case} ({'former' if code else 'this'} version): "
+          + ", ".join(f"{k} {[round(r['s'], 1) for r in v]} s" for k, v in res.items() if v),
+          flush=True)  # fmt: skip
     return _summary(case, res)
 
 
@@ -195,6 +210,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--old", help="checkout of a former version to run side by side")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--old-repeats", type=int, help="repeats of the former version (--repeats)")
     ap.add_argument("--cases", nargs="+", choices=CASES, default=list(CASES))
     ap.add_argument("--two-joint-library", help="library folder of two-joint modules")
     ap.add_argument("--timeout", type=float, default=600, help="per run [s] (killed after)")
@@ -208,13 +224,14 @@ def main() -> int:
     results: dict = {c: {} for c in cases}
     for case in cases:
         for name, code in versions.items():
-            results[case][name] = bench_case(case, code, args.repeats, args.two_joint_library,
-                                             args.timeout)  # fmt: skip
+            n = args.repeats if code is None else (args.old_repeats or args.repeats)
+            results[case][name] = bench_case(case, code, n, args.two_joint_library, args.timeout)
     doc = {
         "command": "python experiments/bench_latency.py " + " ".join(sys.argv[1:]),
         "machine": machine(),
         "load_average_1_5_15": os.getloadavg(),
         "repeats": args.repeats,
+        "old_repeats": args.old_repeats or args.repeats,
         "timeout_s": args.timeout,
         "versions": versions,
         "results": results,

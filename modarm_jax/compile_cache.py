@@ -110,24 +110,34 @@ def _warmup_tasks():
     return make_tasks(pos, dirs, obstacles=np.array([[-0.875, -0.875, 0.125]]))
 
 
-def _warmup_designs(library, max_joints: int, lo: int = 1):
-    """A design of the library with lo..max_joints joints (random draws), or None."""
+def _warmup_designs(library) -> dict[tuple[int, int], tuple[str, ...]]:
+    """A design of the library per (joint slots, sphere bucket) the evaluate programs come in
+    (8 / 15 slots, kinematics.SPHERE_BUCKETS below the full count), from random draws."""
     import numpy as np
 
     from modarm_jax.design_search import random_design
+    from modarm_jax.kinematics import NUM_SLOTS, SMALL_SLOTS, SPHERE_BUCKETS
+    from modarm_jax.reach import cached_chain
 
     rng = np.random.default_rng(0)
-    for _ in range(2000):
+    found: dict[tuple[int, int], tuple[str, ...]] = {}
+    for _ in range(400):
         names = random_design(rng, library, 15)
-        if lo <= library.design(names).num_joints <= max_joints:
-            return names
-    return None
+        nj = library.design(names).num_joints
+        if not 1 <= nj <= NUM_SLOTS:
+            continue
+        slots = SMALL_SLOTS if nj <= SMALL_SLOTS else NUM_SLOTS
+        used = int((np.asarray(cached_chain(library.design(names), slots).sphere_radius) > 0).sum())
+        bucket = next((b for b in SPHERE_BUCKETS if b >= used), SPHERE_BUCKETS[-1])
+        found.setdefault((slots, bucket), names)
+    return found
 
 
 def warm_up(library=None, progress: bool = True) -> dict:
     """Compile, into the persistent cache, the programs a `modarm search` (ga and, when the
     library ships networks/ddqn_per, ddqn) and a `modarm check` / evaluate compile for up to 8
-    tasks with up to 8 obstacle boxes, on designs of up to 8 and of 9-15 joints. Returns what
+    tasks with up to 8 obstacle boxes, on designs of up to 8 and of 9-15 joints and each sphere
+    bucket the library's designs reach (up to 256 spheres). Returns what
     it did: programs compiled, seconds, the cache folder and its size."""
     import time
     from pathlib import Path
@@ -147,12 +157,15 @@ def warm_up(library=None, progress: bool = True) -> dict:
     if (Path(lib.path) / "networks" / "ddqn_per" / "config.json").exists():
         steps.append(("search ddqn", lambda: search(tasks, lib, "ddqn", budget=64, key=0,
                                                     progress=False)))  # fmt: skip
-    for label, lo, hi in (("8 slots", 1, 8), ("15 slots", 9, 15)):
-        d = _warmup_designs(lib, hi, lo)
-        if d is not None:
-            steps.append((f"evaluate, {label}", partial(evaluate, lib, d, tasks)))
-            steps.append((f"final check, {label}", partial(
-                evaluate, lib, [d], tasks, ik_config=FINAL_IK, fixed_shapes=True)))  # fmt: skip
+    designs = _warmup_designs(lib)
+    for (slots, spheres), d in sorted(designs.items()):
+        steps.append(
+            (f"evaluate, {slots} slots, {spheres} spheres", partial(evaluate, lib, d, tasks))
+        )
+    for slots in sorted({s for s, _ in designs}):
+        d = next(d for (s, _), d in sorted(designs.items()) if s == slots)
+        steps.append((f"final check, {slots} slots", partial(
+            evaluate, lib, [d], tasks, ik_config=FINAL_IK, fixed_shapes=True)))  # fmt: skip
     done = []
     for label, step in steps:
         t = time.perf_counter()

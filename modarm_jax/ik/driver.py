@@ -229,9 +229,10 @@ def solve_two_stage(
     none when stage2_restarts or stage2_iterations is 0). Returns numpy-backed arrays.
 
     When stage2_iterations equals iterations and stage2_restarts is a multiple of restarts, the
-    second stage runs on the first stage's compiled program: each failed target becomes
-    stage2_restarts / restarts lanes of the first stage's batch size (the best lane per target
-    wins), so a call compiles one program, not two. Otherwise the failures are padded to a
+    second stage runs on the first stage's program: each failed target becomes
+    stage2_restarts / restarts lanes (the best lane per target wins), in batches of the first
+    stage's size or a power of two of at least stage2_min_batch, so a small call compiles one
+    program, not two. Otherwise the failures are padded to a
     power-of-two batch (at least config.stage2_min_batch) of a second program.
     """
     k1, k2 = jax.random.split(key)
@@ -279,11 +280,15 @@ def _stage2_program(chain, target_pos, target_dir, key, boxes, config, params, f
 
 def _stage2_as_lanes(chain, target_pos, target_dir, key, boxes, config, params, fail):
     """The failures re-solved on the first stage's program: k = stage2_restarts / restarts
-    lanes per failed target, in calls of the first stage's batch size (call c: fold_in(key,
-    c)); per target the first reached lane, else the one with the smallest error, preferring
+    lanes per failed target, in calls of at most the first stage's batch size (call c:
+    fold_in(key, c)); per target the first reached lane, else the one with the smallest error, preferring
     lanes inside the limits and collision-free (as `solve` picks among restarts)."""
-    k, B = config.stage2_restarts // config.restarts, int(np.shape(target_pos)[0])
+    k = config.stage2_restarts // config.restarts
     lanes = np.repeat(fail, k)
+    # the first stage's batch size, or a smaller power of two for few lanes (another shape of
+    # the same program; small calls such as a check of a few tasks have both the same)
+    small = max(config.stage2_min_batch, 1 << int(np.ceil(np.log2(lanes.size))))
+    B = min(int(np.shape(target_pos)[0]), small)
     parts = []
     for c, s in enumerate(range(0, lanes.size, B)):
         idx = lanes[s : s + B]
