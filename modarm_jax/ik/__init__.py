@@ -8,7 +8,13 @@ from modarm_jax.ik.collision import (
     lanes_sphere_centres,
 )
 from modarm_jax.ik.config import Boxes, IKConfig, IKParams, IKResult
-from modarm_jax.ik.driver import solve, solve_two_stage, stage2_improves
+from modarm_jax.ik.driver import (
+    merge_stage2,
+    solve,
+    solve_failures,
+    solve_two_stage,
+    stage2_improves,
+)
 from modarm_jax.ik.fastmath import SINCOS_MAX_ERR, fused_outputs, recip, rsqrt, sincos, wrap_angle
 from modarm_jax.ik.kernel import SoAChain, SoATargets, as_f32_chain, dls_step, pack_chain, soa_chain
 
@@ -24,6 +30,8 @@ __all__ = [
     "IKResult",
     "solve",
     "solve_two_stage",
+    "solve_failures",
+    "merge_stage2",
     "stage2_improves",
     "sincos",
     "recip",

@@ -33,7 +33,7 @@ from modarm_jax.ik.kernel import (
 )
 from modarm_jax.kinematics import Chain
 
-__all__ = ["solve", "solve_two_stage", "stage2_improves"]
+__all__ = ["solve", "solve_two_stage", "solve_failures", "merge_stage2", "stage2_improves"]
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
@@ -226,26 +226,24 @@ def solve_two_stage(
     params: IKParams = IKParams(),  # noqa: B008
 ) -> IKResult:
     """`solve`, then re-solve the failed targets with config.stage2_restarts starts (host-side;
-    none when stage2_restarts or stage2_iterations is 0). Returns numpy-backed arrays.
-
-    When stage2_iterations equals iterations and stage2_restarts is a multiple of restarts, the
-    second stage runs on the first stage's program: each failed target becomes
-    stage2_restarts / restarts lanes (the best lane per target wins), in batches of the first
-    stage's size or a power of two of at least stage2_min_batch, so a small call compiles one
-    program, not two. Otherwise the failures are padded to a
-    power-of-two batch (at least config.stage2_min_batch) of a second program.
-    """
+    none when stage2_restarts or stage2_iterations is 0; see solve_failures). Returns
+    numpy-backed arrays."""
     k1, k2 = jax.random.split(key)
     res = jax.device_get(solve(chain, target_pos, target_dir, k1, boxes, config, params))
     fail = np.flatnonzero(~np.asarray(res.reached))
     if fail.size == 0 or config.stage2_restarts < 1 or config.stage2_iterations < 1:
         return res
-    same = (
-        config.stage2_iterations == config.iterations
-        and config.stage2_restarts % config.restarts == 0
-    )
-    stage2 = _stage2_as_lanes if same else _stage2_program
-    res2 = stage2(chain, target_pos, target_dir, k2, boxes, config, params, fail)
+
+    def inputs(idx):
+        return _lanes_inputs(chain, target_pos, target_dir, boxes, fail[idx])
+
+    res2 = solve_failures(inputs, fail.size, k2, config, params, int(np.shape(target_pos)[0]))
+    return merge_stage2(res, fail, res2, params)
+
+
+def merge_stage2(res: IKResult, fail: np.ndarray, res2: IKResult, params: IKParams) -> IKResult:
+    """`res` with the lanes `fail` replaced by the second stage's `res2` where it improves
+    (stage2_improves); numpy arrays."""
     better = stage2_improves(tree_take(res, fail), res2, params.eps_p, params.eps_n)
 
     def merge(a, b):
@@ -265,40 +263,36 @@ def _lanes_inputs(chain, target_pos, target_dir, boxes, idx):
     return ch, np.asarray(target_pos)[idx], np.asarray(target_dir)[idx], bx
 
 
-def _stage2_program(chain, target_pos, target_dir, key, boxes, config, params, fail):
-    """The failures re-solved by a second program (stage2_restarts x stage2_iterations),
-    padded to a power-of-two batch of at least stage2_min_batch."""
-    m = max(config.stage2_min_batch, 1 << int(np.ceil(np.log2(fail.size))))
-    idx = np.concatenate([fail, np.full(m - fail.size, fail[0])])
-    ch, tp, td, bx = _lanes_inputs(chain, target_pos, target_dir, boxes, idx)
-    cfg2 = dataclasses.replace(
-        config, restarts=config.stage2_restarts, iterations=config.stage2_iterations
-    )
-    res2 = jax.device_get(solve(ch, tp, td, key, bx, cfg2, params))
-    return tree_take(res2, slice(0, fail.size))
+def solve_failures(inputs, n: int, key, config: IKConfig, params: IKParams, max_batch: int):
+    """The second stage for n failed targets, whose (chain, target_pos, target_dir, boxes) for
+    indices idx into 0..n-1 come from inputs(idx); returns an IKResult of n numpy rows.
 
-
-def _stage2_as_lanes(chain, target_pos, target_dir, key, boxes, config, params, fail):
-    """The failures re-solved on the first stage's program: k = stage2_restarts / restarts
-    lanes per failed target, in calls of at most the first stage's batch size (call c:
-    fold_in(key, c)); per target the first reached lane, else the one with the smallest error, preferring
-    lanes inside the limits and collision-free (as `solve` picks among restarts)."""
+    When stage2_iterations equals iterations and stage2_restarts is a multiple of restarts, it
+    runs on the first stage's program: each target becomes stage2_restarts / restarts lanes
+    (per target the first reached lane, else the smallest error, preferring lanes inside the
+    limits and collision-free, as `solve` picks among restarts), in batches of a power of two
+    of at least stage2_min_batch and at most max_batch (call c: fold_in(key, c)), so a small
+    call compiles one program, not two. Otherwise one batch of n padded to a power of two (at
+    least stage2_min_batch) runs stage2_restarts x stage2_iterations."""
+    pow2 = lambda m: max(config.stage2_min_batch, 1 << int(np.ceil(np.log2(max(m, 1)))))  # noqa: E731
+    if config.stage2_iterations != config.iterations or config.stage2_restarts % config.restarts:
+        m = pow2(n)
+        ch, tp, td, bx = inputs(np.concatenate([np.arange(n), np.zeros(m - n, np.int64)]))
+        cfg2 = dataclasses.replace(
+            config, restarts=config.stage2_restarts, iterations=config.stage2_iterations
+        )
+        return tree_take(jax.device_get(solve(ch, tp, td, key, bx, cfg2, params)), slice(0, n))
     k = config.stage2_restarts // config.restarts
-    lanes = np.repeat(fail, k)
-    # the first stage's batch size, or a smaller power of two for few lanes (another shape of
-    # the same program; small calls such as a check of a few tasks have both the same)
-    small = max(config.stage2_min_batch, 1 << int(np.ceil(np.log2(lanes.size))))
-    B = min(int(np.shape(target_pos)[0]), small)
+    lanes = np.repeat(np.arange(n), k)
+    B = min(max_batch, pow2(lanes.size))
     parts = []
     for c, s in enumerate(range(0, lanes.size, B)):
         idx = lanes[s : s + B]
-        idx = np.concatenate([idx, np.full(B - idx.size, idx[0])])
-        ch, tp, td, bx = _lanes_inputs(chain, target_pos, target_dir, boxes, idx)
+        ch, tp, td, bx = inputs(np.concatenate([idx, np.full(B - idx.size, idx[0])]))
         r = jax.device_get(solve(ch, tp, td, jax.random.fold_in(key, c), bx, config, params))
-        parts.append(tree_take(r, slice(0, min(B, lanes.size - s))))
-    res = jax.tree.map(lambda *xs: np.concatenate(xs).reshape(fail.size, k, *xs[0].shape[1:]),
-                       *parts)  # fmt: skip
+        parts.append(tree_take(r, slice(0, idx.size)))
+    res = jax.tree.map(lambda *xs: np.concatenate(xs).reshape(n, k, *xs[0].shape[1:]), *parts)
     err = np.maximum(res.pos_err / params.eps_p, res.dir_err / params.eps_n)
     penalty = np.where(res.within_limits & res.collision_free, 0.0, 1e6)
     best = np.argmin(np.where(res.reached, -1.0, err + penalty), axis=1)
-    return jax.tree.map(lambda x: x[np.arange(fail.size), best], res)
+    return jax.tree.map(lambda x: x[np.arange(n), best], res)

@@ -13,7 +13,7 @@ import jax
 import numpy as np
 
 from modarm_jax.host import tree_take
-from modarm_jax.ik import Boxes, IKConfig, IKParams, solve_two_stage
+from modarm_jax.ik import Boxes, IKConfig, IKParams, merge_stage2, solve, solve_failures
 from modarm_jax.kinematics import NUM_SLOTS, SMALL_SLOTS, Chain, trim_spheres
 from modarm_jax.library import Design, Library, as_designs
 from modarm_jax.objective import REACH_REWARD, W_J, W_M, design_cost
@@ -154,11 +154,11 @@ def _solve_lanes(
     prm: IKParams,
     chunk: int,
 ) -> dict[str, np.ndarray]:
-    """solve_two_stage on every lane (design d, task t), d-major, in chunks of at most `chunk`
-    lanes padded to a bucket size (chunk c uses fold_in(key, c)). Returns [D*T] arrays
-    within_limits, collision_free, pos_err, dir_err and q [D*T, S]."""
+    """`solve` on every lane (design d, task t), d-major, in chunks of at most `chunk` lanes
+    padded to a bucket size (chunk c uses fold_in(k1, c)), then ik.solve_failures on every
+    lane that failed (key k2; k1, k2 = split(key)). Returns [D*T] arrays within_limits,
+    collision_free, pos_err, dir_err and q [D*T, S]."""
     T = len(tasks)
-    S = int(np.asarray(stacked.lower).shape[-1])
     t_pos = np.asarray(tasks.position)
     t_dir = np.asarray(tasks.direction)
     padded = pad_boxes(tasks)  # a box bucket: a few more or fewer obstacles share the program
@@ -166,22 +166,31 @@ def _solve_lanes(
     lanes_d = np.repeat(np.arange(D), T)
     lanes_t = np.tile(np.arange(T), D)
     n = D * T
-    out = {k: np.zeros(n, dtype=bool) for k in ("within_limits", "collision_free")}
-    out["pos_err"] = np.zeros(n)
-    out["dir_err"] = np.zeros(n)
-    out["q"] = np.zeros((n, S))
+
+    def inputs(lanes):
+        d_idx, t_idx = lanes_d[lanes], lanes_t[lanes]
+        chain = tree_take(stacked, 0) if D == 1 else tree_take(stacked, d_idx)
+        boxes = Boxes(lo=b_lo[t_idx], hi=b_hi[t_idx], mask=b_mask[t_idx])
+        return chain, t_pos[t_idx], t_dir[t_idx], boxes
+
+    k1, k2 = jax.random.split(key)
+    parts, B_max = [], 0
     for c, start in enumerate(range(0, n, chunk)):
         idx = np.arange(start, min(n, start + chunk))
         B = _bucket(len(idx), chunk)
-        pad = np.concatenate([idx, np.full(B - len(idx), idx[0])])
-        d_idx, t_idx = lanes_d[pad], lanes_t[pad]
-        chain = tree_take(stacked, 0) if D == 1 else tree_take(stacked, d_idx)
-        boxes = Boxes(lo=b_lo[t_idx], hi=b_hi[t_idx], mask=b_mask[t_idx])
-        res = solve_two_stage(
-            chain, t_pos[t_idx], t_dir[t_idx], jax.random.fold_in(key, c), boxes, cfg, prm
-        )
-        for name in ("within_limits", "collision_free", "pos_err", "dir_err", "q"):
-            out[name][idx] = np.asarray(getattr(res, name))[: len(idx)]
+        B_max = max(B_max, B)
+        ch, tp, td, bx = inputs(np.concatenate([idx, np.full(B - len(idx), idx[0])]))
+        res = jax.device_get(solve(ch, tp, td, jax.random.fold_in(k1, c), bx, cfg, prm))
+        parts.append(tree_take(res, slice(0, len(idx))))
+    res = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
+    fail = np.flatnonzero(~np.asarray(res.reached))
+    if fail.size and cfg.stage2_restarts > 0 and cfg.stage2_iterations > 0:
+        res2 = solve_failures(lambda i: inputs(fail[i]), fail.size, k2, cfg, prm, B_max)
+        res = merge_stage2(res, fail, res2, prm)
+    out = {name: np.asarray(getattr(res, name)) for name in ("within_limits", "collision_free")}
+    out |= {
+        name: np.asarray(getattr(res, name), np.float64) for name in ("pos_err", "dir_err", "q")
+    }
     return out
 
 
