@@ -121,12 +121,13 @@ def _warmup_designs(library) -> dict[tuple[int, int], tuple[str, ...]]:
 
     rng = np.random.default_rng(0)
     found: dict[tuple[int, int], tuple[str, ...]] = {}
-    for _ in range(400):
+    wanted = len(SPHERE_BUCKETS) - 1  # per slot count: the buckets below the full count
+    for _ in range(5000):
         names = random_design(rng, library, 15)
         nj = library.design(names).num_joints
-        if not 1 <= nj <= NUM_SLOTS:
-            continue
         slots = SMALL_SLOTS if nj <= SMALL_SLOTS else NUM_SLOTS
+        if not 1 <= nj <= NUM_SLOTS or sum(s == slots for s, _ in found) >= wanted:
+            continue
         used = int((np.asarray(cached_chain(library.design(names), slots).sphere_radius) > 0).sum())
         bucket = next((b for b in SPHERE_BUCKETS if b >= used), SPHERE_BUCKETS[-1])
         found.setdefault((slots, bucket), names)
