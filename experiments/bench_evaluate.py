@@ -91,6 +91,17 @@ def one_run(n: int, chunk: int, restarts: int, iterations: int, seed: int) -> di
     }
 
 
+def child_result(cmd: list[str]):
+    """Run a child process of this script; the JSON of its last RESULT line, or None (its
+    stderr printed) when it failed."""
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    lines = [x for x in p.stdout.splitlines() if x.startswith("RESULT ")]
+    if p.returncode != 0 or not lines:
+        print(p.stderr[-4000:], file=sys.stderr)
+        return None
+    return json.loads(lines[-1][7:])
+
+
 def fk_tasks(lib, names, n: int, seed: int, eps: float):
     """n reachable tasks of design `names`: the tool pose at random in-limit joint angles, kept
     when inside the task space and above the floor (tolerances eps [m] and eps)."""
@@ -154,12 +165,9 @@ def defaults_main(args) -> int:
 
     cmd = [sys.executable, __file__, "--one-defaults", str(args.targets[0]), "--seed",
            str(args.seed)]  # fmt: skip
-    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
-    lines = [x for x in p.stdout.splitlines() if x.startswith("RESULT ")]
-    if p.returncode != 0 or not lines:
-        print(p.stderr[-4000:], file=sys.stderr)
+    rows = child_result(cmd)
+    if rows is None:
         return 1
-    rows = json.loads(lines[-1][7:])
     old, new = rows["former default"], rows["default"]
     result = {
         "command": f"python experiments/bench_evaluate.py --defaults --targets {args.targets[0]}",
@@ -227,12 +235,9 @@ def main() -> int:
         cmd = [sys.executable, __file__, "--one", str(n), "--chunk", str(args.chunk),
                "--restarts", str(args.restarts), "--iterations", str(args.iterations),
                "--seed", str(args.seed)]  # fmt: skip
-        p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
-        lines = [x for x in p.stdout.splitlines() if x.startswith("RESULT ")]
-        if p.returncode != 0 or not lines:
-            print(p.stderr[-4000:], file=sys.stderr)
+        row = child_result(cmd)
+        if row is None:
             return 1
-        row = json.loads(lines[-1][7:])
         rows.append(row)
         print(json.dumps(row), flush=True)
     big, small = rows[-1], rows[0]

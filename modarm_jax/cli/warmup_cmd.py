@@ -35,7 +35,8 @@ def add_parsers(subparsers) -> None:
         help="compile the standard programs into the persistent compilation cache",
         description="Compile the programs a `modarm search` (ga, and ddqn when the library "
         "ships networks/ddqn_per) and a `modarm check` compile for up to 8 tasks with up to 8 "
-        "obstacle boxes, on designs of up to 8 and of 9-15 joints, into the persistent "
+        "obstacle boxes, on designs of up to 8 and of 9-15 joints and each collision-sphere "
+        "bucket the library's designs reach, into the persistent "
         "compilation cache ($MODARM_CACHE_DIR, default ~/.cache/modarm_jax/xla), so that "
         "later runs skip their compile time.",
     )
