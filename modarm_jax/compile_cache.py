@@ -18,7 +18,7 @@ from pathlib import Path
 
 __all__ = ["cache_dir", "enable_compilation_cache", "cache_size", "count_compilations", "warm_up"]
 
-MIN_COMPILE_SECS = 0.2  # programs that compile faster are not worth a file
+MIN_COMPILE_SECS = 0.0  # every program: the eager key and conversion programs too
 _ENV_DIR = "JAX_COMPILATION_CACHE_DIR"
 
 

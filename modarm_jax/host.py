@@ -15,7 +15,23 @@ import numpy as np
 
 from modarm_jax.errors import ModarmError
 
-__all__ = ["tree_take", "read_json", "atomic_write", "to_jsonable", "check_int", "format_table"]
+__all__ = [
+    "tree_take",
+    "to_device",
+    "read_json",
+    "atomic_write",
+    "to_jsonable",
+    "check_int",
+    "format_table",
+]
+
+
+def to_device(x: Any, dtype: Any = None) -> Any:
+    """An array-like as a device array of dtype, by transfer: unlike jnp.asarray outside jit,
+    which runs (and so compiles) a small program per shape and dtype."""
+    import jax
+
+    return jax.device_put(np.asarray(x, dtype))
 
 
 def read_json(path: str | Path, error: type[ModarmError], prefix: str = "") -> Any:

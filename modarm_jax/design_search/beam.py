@@ -9,9 +9,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
+from modarm_jax import struct
 from modarm_jax.errors import ModarmError
+from modarm_jax.host import to_device
 from modarm_jax.kinematics import ModuleTables
 from modarm_jax.objective import NMAX
 from modarm_jax.tasks import Tasks, tasks_occupancy
@@ -41,9 +42,9 @@ def task_features(tasks: Tasks, num_rows: int | None = None) -> TaskFeatures:
         idx = np.concatenate([np.arange(T), np.zeros(num_rows - T, np.int64)])
         task, occ, weight = task[idx], occ[idx], np.where(np.arange(num_rows) < T, weight[idx], 0)
     return TaskFeatures(
-        task=jnp.asarray(task.reshape(-1, 6), jnp.float32),
-        occupancy=jnp.asarray(occ),
-        weight=jnp.asarray(weight, jnp.float32),
+        task=to_device(task.reshape(-1, 6), np.float32),
+        occupancy=to_device(occ),
+        weight=to_device(weight, np.float32),
     )
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 
+from modarm_jax import program_cache
 from modarm_jax.design_search.result import TaskFailure
 from modarm_jax.design_search.scorer import Scorer
 from modarm_jax.host import tree_take
@@ -80,7 +81,7 @@ def _from_exact_checks(
     eps_p, eps_n = np.asarray(tasks.eps_p), np.asarray(tasks.eps_n)
     sub = tree_take(tasks, np.asarray(rest))
     free = sub.replace(box_mask=np.zeros_like(np.asarray(sub.box_mask)))
-    k1, k2 = jax.random.split(key)
+    k1, k2 = program_cache.split(key)
     e_free = evaluate(
         library, cands, free, key=k1, ik_config=cfg, w_j=w_j, w_m=w_m, fixed_shapes=True
     )

@@ -17,6 +17,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from modarm_jax import program_cache
 from modarm_jax.design_search.beam import QFn, task_features
 from modarm_jax.design_search.diagnosis import diagnose
 from modarm_jax.design_search.methods import GAConfig, run_exhaustive, run_ga, run_random
@@ -199,14 +200,20 @@ def _keys(
     scorer, the final check and the diagnosis, and the host generator of the method."""
     if isinstance(key, int | np.integer):
         seed: int | None = int(key)
-        key = jax.random.PRNGKey(seed)
+        key = program_cache.prng_key(seed)
     elif key is None:
-        seed, key = 0, jax.random.PRNGKey(0)
+        seed, key = 0, program_cache.prng_key(0)
     else:
         seed = None
-    k_search, k_final, k_diag, k_rng = jax.random.split(key, 4)
-    rng = np.random.default_rng(np.asarray(jax.random.randint(k_rng, (2,), 0, 2**31 - 1)))
+    k_search, k_final, k_diag, k_rng = program_cache.split(key, 4)
+    draw = program_cache.call("rng_seed", _rng_seed, (k_rng,))
+    rng = np.random.default_rng(np.asarray(draw))
     return seed, (k_search, k_final, k_diag), rng
+
+
+def _rng_seed(key: jax.Array) -> jax.Array:
+    """The seed [2] of the method's host generator."""
+    return jax.random.randint(key, (2,), 0, 2**31 - 1)
 
 
 def _set_up_scorer(

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from modarm_jax import program_cache
 from modarm_jax.design_search.beam import QFn, TaskFeatures, beam_search
 from modarm_jax.design_search.methods import GAConfig, run_ga, run_lighten
 from modarm_jax.design_search.scorer import Scorer, ranked, score_new
@@ -29,13 +30,15 @@ def network_q_fn(params, network=None) -> QFn:
 
     net = network_from_params(params) if network is None else network
 
-    @jax.jit
-    def q_fn(partial: jax.Array, feats: TaskFeatures) -> jax.Array:
+    def q_values(params, partial: jax.Array, feats: TaskFeatures) -> jax.Array:
         B, T = partial.shape[0], feats.task.shape[0]
         c = jnp.broadcast_to(partial[:, None, :], (B, T, partial.shape[-1]))
         t = jnp.broadcast_to(feats.task[None], (B, T, 6))
         o = jnp.broadcast_to(feats.occupancy[None], (B, T, *feats.occupancy.shape[1:]))
         return jnp.einsum("btm,t->bm", net.apply(params, c, t, o), feats.weight)
+
+    def q_fn(partial: jax.Array, feats: TaskFeatures) -> jax.Array:
+        return program_cache.call("q_values", q_values, (params, partial, feats), static=repr(net))
 
     return q_fn
 
@@ -86,7 +89,7 @@ def checkpoint_q_fn(checkpoint, library: Library) -> QFn:
     )
     if key not in _Q_FNS:
         _Q_FNS.clear()
-        _Q_FNS[key] = network_q_fn(jax.tree.map(jnp.asarray, params))
+        _Q_FNS[key] = network_q_fn(jax.device_put(params))
     return _Q_FNS[key]
 
 

@@ -14,11 +14,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from modarm_jax import program_cache
+from modarm_jax.host import to_device
 from modarm_jax.ik import Boxes, IKConfig, IKParams
 from modarm_jax.kinematics import ModuleTables, module_tables
 from modarm_jax.library import Library
 from modarm_jax.objective import NMAX
-from modarm_jax.reach import reach_batch, search_slots
+from modarm_jax.reach import DesignScores, reach_batch, search_slots
 from modarm_jax.tasks import Tasks, pad_tasks
 
 __all__: list[str] = []
@@ -64,10 +66,12 @@ class Scorer:
         of the same implementation for a typed one."""
         i = self.calls % _KEY_BLOCK
         if i == 0:
-            self.keys = np.asarray(fold_in_block(self.key, self.calls))
+            start = np.int32(self.calls)
+            block = program_cache.call("fold_in_block", fold_in_block, (self.key, start))
+            self.keys = np.asarray(block)
         self.calls += 1
         assert self.keys is not None
-        if jax.dtypes.issubdtype(jnp.asarray(self.key).dtype, jax.dtypes.prng_key):
+        if jax.dtypes.issubdtype(self.key.dtype, jax.dtypes.prng_key):
             return jax.random.wrap_key_data(self.keys[i], impl=jax.random.key_impl(self.key))
         return self.keys[i]
 
@@ -122,8 +126,8 @@ def make_scorer(
         tables=tables,
         num_tasks=num_tasks,
         index={n: i for i, n in enumerate(library.names)},
-        pos=jnp.asarray(tasks.position, jnp.float32),
-        dirs=jnp.asarray(tasks.direction, jnp.float32),
+        pos=to_device(tasks.position, np.float32),
+        dirs=to_device(tasks.direction, np.float32),
         boxes=_task_boxes(tasks),
         params=IKParams(eps_p=float(eps_p.min()), eps_n=float(eps_n.min())),
         config=config,
@@ -139,9 +143,9 @@ def make_scorer(
 def _task_boxes(tasks: Tasks) -> Boxes:
     """The tasks' obstacle boxes as float32 device arrays."""
     return Boxes(
-        lo=jnp.asarray(tasks.box_lo, jnp.float32),
-        hi=jnp.asarray(tasks.box_hi, jnp.float32),
-        mask=jnp.asarray(tasks.box_mask),
+        lo=to_device(tasks.box_lo, np.float32),
+        hi=to_device(tasks.box_hi, np.float32),
+        mask=to_device(tasks.box_mask, bool),
     )
 
 
@@ -178,16 +182,28 @@ def score_batch(sc: Scorer, names: list[tuple[str, ...]]) -> None:
         idx[i, : len(d)] = [sc.index[x] for x in d]
     idx[n:] = idx[0]
     key = sc.next_key()
-    res = reach_batch(
-        sc.tables, idx, sc.pos, sc.dirs, sc.boxes, key,
-        config=sc.config, params=sc.params, w_j=sc.w_j, w_m=sc.w_m, num_slots=sc.num_slots,
-    )  # fmt: skip
+    res = _reach_batch(sc, idx, key)
     out = jax.device_get((res.reached, res.pos_err, res.dir_err, res.score))
     reached, pos_err, dir_err, score = (np.asarray(x)[:, : sc.num_tasks] for x in out)
     for i, d in enumerate(names):
         sc.cache[d] = ScoreEntry(float(score[i].sum()), reached[i], pos_err[i], dir_err[i])
     if sc.bar is not None:
         sc.bar.update(n)
+
+
+def _reach_batch(sc: Scorer, modules: np.ndarray, key) -> DesignScores:
+    """reach_batch of the designs `modules` [B, NMAX] on the scorer's tasks, through
+    program_cache (a later process loads the compiled program)."""
+    config, num_slots = sc.config, sc.num_slots
+
+    def run(tables, modules, pos, dirs, boxes, key, params, w_j, w_m):
+        return reach_batch(
+            tables, modules, pos, dirs, boxes, key,
+            config=config, params=params, w_j=w_j, w_m=w_m, num_slots=num_slots,
+        )  # fmt: skip
+
+    args = (sc.tables, modules, sc.pos, sc.dirs, sc.boxes, key, sc.params, sc.w_j, sc.w_m)
+    return program_cache.call("reach_batch", run, args, static=(config, num_slots))
 
 
 def ranked(sc: Scorer) -> list[tuple[tuple[str, ...], ScoreEntry]]:

@@ -12,6 +12,7 @@ from modarm_jax.ik.driver import (
     merge_stage2,
     solve,
     solve_failures,
+    solve_on_host,
     solve_two_stage,
     stage2_improves,
 )
@@ -29,6 +30,7 @@ __all__ = [
     "Boxes",
     "IKResult",
     "solve",
+    "solve_on_host",
     "solve_two_stage",
     "solve_failures",
     "merge_stage2",

@@ -6,8 +6,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
+from modarm_jax import struct
 from modarm_jax.ik.config import Boxes
 from modarm_jax.ik.fastmath import sincos
 from modarm_jax.ik.kernel import SLOT_ROWS, mat_mat, mat_vec, spin, vec_add

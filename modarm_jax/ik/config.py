@@ -5,7 +5,8 @@ from __future__ import annotations
 import dataclasses
 
 import jax
-from flax import struct
+
+from modarm_jax import struct
 
 __all__ = ["IKConfig", "IKParams", "Boxes", "IKResult"]
 

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from modarm_jax import program_cache
 from modarm_jax.host import tree_take
 from modarm_jax.ik.collision import Grid, free_given_centres, lanes_sphere_centres
 from modarm_jax.ik.config import Boxes, IKConfig, IKParams, IKResult
@@ -33,7 +34,14 @@ from modarm_jax.ik.kernel import (
 )
 from modarm_jax.kinematics import Chain
 
-__all__ = ["solve", "solve_two_stage", "solve_failures", "merge_stage2", "stage2_improves"]
+__all__ = [
+    "solve",
+    "solve_on_host",
+    "solve_two_stage",
+    "solve_failures",
+    "merge_stage2",
+    "stage2_improves",
+]
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
@@ -72,6 +80,25 @@ def solve(
         lanes = _collision_candidates(lanes, C, params)
     free = _lanes_free(chain, P, lanes[0], boxes, config.floor)
     return _best_restart(*lanes, free, params)
+
+
+def solve_on_host(
+    chain: Chain,
+    target_pos,
+    target_dir,
+    key,
+    boxes: Boxes | None = None,
+    config: IKConfig = IKConfig(),  # noqa: B008
+    params: IKParams = IKParams(),  # noqa: B008
+) -> IKResult:
+    """`solve` for host code, with numpy results: through program_cache, so that a later
+    process with the same shapes loads the traced program instead of tracing it again."""
+
+    def run(chain, target_pos, target_dir, key, boxes, params):
+        return solve(chain, target_pos, target_dir, key, boxes, config, params)
+
+    args = (chain, target_pos, target_dir, key, boxes, params)
+    return jax.device_get(program_cache.call("ik_solve", run, args, static=config))
 
 
 def _solver_inputs(chain: Chain, boxes, target_pos, target_dir):
@@ -228,8 +255,8 @@ def solve_two_stage(
     """`solve`, then re-solve the failed targets with config.stage2_restarts starts (host-side;
     none when stage2_restarts or stage2_iterations is 0; see solve_failures). Returns
     numpy-backed arrays."""
-    k1, k2 = jax.random.split(key)
-    res = jax.device_get(solve(chain, target_pos, target_dir, k1, boxes, config, params))
+    k1, k2 = program_cache.split(key)
+    res = solve_on_host(chain, target_pos, target_dir, k1, boxes, config, params)
     fail = np.flatnonzero(~np.asarray(res.reached))
     if fail.size == 0 or config.stage2_restarts < 1 or config.stage2_iterations < 1:
         return res
@@ -281,7 +308,7 @@ def solve_failures(inputs, n: int, key, config: IKConfig, params: IKParams, max_
         cfg2 = dataclasses.replace(
             config, restarts=config.stage2_restarts, iterations=config.stage2_iterations
         )
-        return tree_take(jax.device_get(solve(ch, tp, td, key, bx, cfg2, params)), slice(0, n))
+        return tree_take(solve_on_host(ch, tp, td, key, bx, cfg2, params), slice(0, n))
     k = config.stage2_restarts // config.restarts
     lanes = np.repeat(np.arange(n), k)
     B = min(max_batch, pow2(lanes.size))
@@ -289,7 +316,7 @@ def solve_failures(inputs, n: int, key, config: IKConfig, params: IKParams, max_
     for c, s in enumerate(range(0, lanes.size, B)):
         idx = lanes[s : s + B]
         ch, tp, td, bx = inputs(np.concatenate([idx, np.full(B - idx.size, idx[0])]))
-        r = jax.device_get(solve(ch, tp, td, jax.random.fold_in(key, c), bx, config, params))
+        r = solve_on_host(ch, tp, td, program_cache.fold_in(key, c), bx, config, params)
         parts.append(tree_take(r, slice(0, idx.size)))
     res = jax.tree.map(lambda *xs: np.concatenate(xs).reshape(n, k, *xs[0].shape[1:]), *parts)
     err = np.maximum(res.pos_err / params.eps_p, res.dir_err / params.eps_n)

@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
+from modarm_jax import struct
 from modarm_jax.kinematics.geometry import homogeneous
 from modarm_jax.objective import NMAX
 

@@ -14,8 +14,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
+from modarm_jax import struct
+from modarm_jax.host import to_device
 from modarm_jax.kinematics.chain import Chain, axis_to_z_rotation
 from modarm_jax.kinematics.geometry import covering_spheres, mjcf_size
 from modarm_jax.library import Library
@@ -96,20 +97,20 @@ def module_tables(library: Library, dtype=np.float32) -> ModuleTables:
             sphere_pos[i, k], sphere_seg[i, k], sphere_radius[i, k] = c, seg, r
     f = dtype
     return ModuleTables(
-        X_rot=jnp.asarray(X_rot, f),
-        X_pos=jnp.asarray(X_pos, f),
-        active=jnp.asarray(active),
-        lower=jnp.asarray(lower, f),
-        upper=jnp.asarray(upper, f),
-        out_rot=jnp.asarray(out_rot, f),
-        out_pos=jnp.asarray(out_pos, f),
-        sphere_pos=jnp.asarray(sphere_pos, f),
-        sphere_seg=jnp.asarray(sphere_seg),
-        sphere_radius=jnp.asarray(sphere_radius, f),
-        mass=jnp.asarray([m.mass for m in mods], f),
-        num_joints=jnp.asarray([m.num_joints for m in mods], jnp.int32),
-        is_base=jnp.asarray([m.kind == "base" for m in mods]),
-        is_end_effector=jnp.asarray([m.end_effector for m in mods]),
+        X_rot=to_device(X_rot, f),
+        X_pos=to_device(X_pos, f),
+        active=to_device(active),
+        lower=to_device(lower, f),
+        upper=to_device(upper, f),
+        out_rot=to_device(out_rot, f),
+        out_pos=to_device(out_pos, f),
+        sphere_pos=to_device(sphere_pos, f),
+        sphere_seg=to_device(sphere_seg),
+        sphere_radius=to_device(sphere_radius, f),
+        mass=to_device([m.mass for m in mods], f),
+        num_joints=to_device([m.num_joints for m in mods], jnp.int32),
+        is_base=to_device([m.kind == "base" for m in mods]),
+        is_end_effector=to_device([m.end_effector for m in mods]),
         joints_per_module=J,
     )
 

@@ -13,9 +13,8 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
-from modarm_jax import objective
+from modarm_jax import objective, struct
 from modarm_jax.ik import Boxes, Grid, IKConfig, IKParams, grid_collides, solve
 from modarm_jax.kinematics import (
     NUM_SLOTS,

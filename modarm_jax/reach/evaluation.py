@@ -12,8 +12,9 @@ import dataclasses
 import jax
 import numpy as np
 
+from modarm_jax import program_cache
 from modarm_jax.host import tree_take
-from modarm_jax.ik import Boxes, IKConfig, IKParams, merge_stage2, solve, solve_failures
+from modarm_jax.ik import Boxes, IKConfig, IKParams, merge_stage2, solve_failures, solve_on_host
 from modarm_jax.kinematics import NUM_SLOTS, SMALL_SLOTS, Chain, trim_spheres
 from modarm_jax.library import Design, Library, as_designs
 from modarm_jax.objective import REACH_REWARD, W_J, W_M, design_cost
@@ -122,7 +123,7 @@ def evaluate(
     ds = as_designs(library, designs)
     if chains is None:
         chains = _design_chains(ds, num_slots, fixed_shapes)
-    key = jax.random.PRNGKey(0) if key is None else key
+    key = program_cache.prng_key(0) if key is None else key
     cfg = ik_config or DEFAULT_IK
     eps_p = np.asarray(tasks.eps_p, dtype=np.float64)
     eps_n = np.asarray(tasks.eps_n, dtype=np.float64)
@@ -173,14 +174,14 @@ def _solve_lanes(
         boxes = Boxes(lo=b_lo[t_idx], hi=b_hi[t_idx], mask=b_mask[t_idx])
         return chain, t_pos[t_idx], t_dir[t_idx], boxes
 
-    k1, k2 = jax.random.split(key)
+    k1, k2 = program_cache.split(key)
     parts, B_max = [], 0
     for c, start in enumerate(range(0, n, chunk)):
         idx = np.arange(start, min(n, start + chunk))
         B = _bucket(len(idx), chunk)
         B_max = max(B_max, B)
         ch, tp, td, bx = inputs(np.concatenate([idx, np.full(B - len(idx), idx[0])]))
-        res = jax.device_get(solve(ch, tp, td, jax.random.fold_in(k1, c), bx, cfg, prm))
+        res = solve_on_host(ch, tp, td, program_cache.fold_in(k1, c), bx, cfg, prm)
         parts.append(tree_take(res, slice(0, len(idx))))
     res = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
     fail = np.flatnonzero(~np.asarray(res.reached))

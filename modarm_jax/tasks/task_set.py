@@ -7,8 +7,8 @@ from collections.abc import Sequence
 
 import jax
 import numpy as np
-from flax import struct
 
+from modarm_jax import struct
 from modarm_jax.errors import TaskError
 from modarm_jax.tasks.obstacles import (
     CELL,
