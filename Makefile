@@ -30,7 +30,7 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/modarm library
 	$(VENV)/bin/modarm search experiments/tasks/demo_tasks.json --method ddqn --budget 500 --seed 0 \
-		--out out/demo
+		--pictures --out out/demo
 	$(VENV)/bin/modarm check out/demo/design.json experiments/tasks/demo_tasks.json \
 		--json out/demo/check.json
 

@@ -6,7 +6,8 @@ command):
   import   python -c "import modarm_jax"
   check    modarm check experiments/tasks/demo_design.json experiments/tasks/demo_tasks.json
   search   modarm search experiments/tasks/demo_tasks.json --method ddqn --budget 500 --out DIR
-           (pictures included)
+           (no pictures: the default now, --no-render for a former version)
+  search-pictures  the same with the five pictures (--pictures; a former version's default)
   calls    one process, 20 search(method="ga", budget=64) calls on tasks of 1-8 targets among
            0-8 obstacle cubes: programs compiled by each call after the first, median seconds
   two-joint  modarm --library DIR search TASKS --method ga --budget 200 on a library of
@@ -35,7 +36,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 DESIGN = "experiments/tasks/demo_design.json"
 TASKS = "experiments/tasks/demo_tasks.json"
-CASES = ("import", "check", "search", "calls", "two-joint")
+CASES = ("import", "check", "search", "search-pictures", "calls", "two-joint")
 
 CALLS_SCRIPT = r"""
 import json, statistics, sys, time
@@ -144,14 +145,21 @@ def _command(case: str, code: str | None, out: str, lib2: str | None) -> list[st
         return _py(code, source="import modarm_jax")
     if case == "check":
         return [*_cli(code), "check", DESIGN, TASKS]
-    if case == "search":
+    if case in ("search", "search-pictures"):
+        # without pictures: this version's default, the former version's --no-render; with
+        # them: --pictures here, the former version's default
+        extra = []
+        if case == "search-pictures" and code is None:
+            extra = ["--pictures"]
+        elif case == "search" and code is not None:
+            extra = ["--no-render"]
         return [*_cli(code), "search", TASKS, "--method", "ddqn", "--budget", "500", "--seed", "0",
-                "--no-progress", "--out", out]  # fmt: skip
+                "--no-progress", *extra, "--out", out]  # fmt: skip
     if case == "calls":
         return _py(code, source=CALLS_SCRIPT)
     assert lib2
     return [*_cli(code), "--library", lib2, "search", TASKS, "--method", "ga", "--budget", "200",
-            "--seed", "0", "--no-progress", "--no-render", "--out", out]  # fmt: skip
+            "--seed", "0", "--no-progress", "--out", out]  # fmt: skip
 
 
 def _warm(code: str | None, case: str, cache: str, tmp: str, timeout: float) -> None:

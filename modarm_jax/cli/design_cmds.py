@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import time
@@ -90,8 +91,7 @@ def evaluation_json(ev, design, tasks) -> dict:
 
 def cmd_check(args) -> int:
     """`modarm check`: evaluate one design on a task file, print the table, write --json."""
-    import jax
-
+    from modarm_jax import program_cache
     from modarm_jax.library import load_design
     from modarm_jax.reach import evaluate
     from modarm_jax.tasks import load_tasks
@@ -106,7 +106,7 @@ def cmd_check(args) -> int:
         lib,
         design,
         tasks,
-        key=jax.random.PRNGKey(args.seed),
+        key=program_cache.prng_key(args.seed),
         ik_config=cfg,
     )
     dt = time.perf_counter() - t0
@@ -201,7 +201,8 @@ def _search_how(args, res, lib, info) -> str:
 
 
 def cmd_search(args) -> int:
-    """`modarm search`: search, then write the design, arm files, result, report, pictures."""
+    """`modarm search`: search, then write the design, arm files, result, report (and with
+    --pictures the pictures)."""
     from modarm_jax.compiler import render_targets, write_mjcf, write_urdf
     from modarm_jax.design_search import report_markdown
     from modarm_jax.tasks import load_tasks
@@ -217,7 +218,7 @@ def cmd_search(args) -> int:
     write_urdf(design, out / "arm.urdf")
     write_mjcf(design, out / "arm.xml", obstacles=tasks.boxes(0))
     (out / "result.json").write_text(json.dumps(res.to_json(), indent=2) + "\n")
-    info = render_targets(design, tasks, res.q, out) if not args.no_render else None
+    info = render_targets(design, tasks, res.q, out) if args.pictures else None
     (out / "report.md").write_text(report_markdown(res, how=_search_how(args, res, lib, info)))
     written = list(SEARCH_FILES)
     if info is not None:
@@ -259,7 +260,15 @@ def _add_search_parser(sub) -> None:
     s.add_argument("--top-k", type=int, default=5, help="runners-up to re-check and report")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--out", required=True, help="output folder")
-    s.add_argument("--no-render", action="store_true", help="skip the target_<i>.png pictures")
+    s.add_argument(
+        "--pictures",
+        action="store_true",
+        help="also render target_<i>.png, the arm "
+        "at each task's solution (MuJoCo offscreen in a child process: ~1 s each)",
+    )
+    s.add_argument(
+        "--no-render", action="store_false", dest="pictures", help=argparse.SUPPRESS
+    )  # the former opt-out; no pictures is the default
     s.add_argument("--no-progress", dest="progress", action="store_false",
                    help="no progress bar on stderr")  # fmt: skip
     s.add_argument("--checkpoint", help="ddqn: a run folder of `modarm train` (default: the "

@@ -78,3 +78,11 @@ def test_help_says_where_global_options_go(capsys):
         main(["--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert "modarm search TASKS.json --library DIR" in text and "wins" in text
+
+
+def test_search_renders_pictures_only_on_request():
+    p = build_parser()
+    base = ["search", "t.json", "--out", "o"]
+    assert p.parse_args(base).pictures is False
+    assert p.parse_args([*base, "--pictures"]).pictures is True
+    assert p.parse_args([*base, "--no-render"]).pictures is False  # the former opt-out

@@ -73,7 +73,7 @@ def test_cli_search_writes_all_files(tiny_library, tasks, tmp_path, capsys):
     tf.write_text(json.dumps(tasks_to_json(tasks)))
     out = tmp_path / "out"
     rc = main(["--library", str(tiny_library.path), "search", str(tf), "--method", "ga", "--budget",
-               "64", "--max-modules", str(MAXM), "--seed", "0", "--out", str(out)])  # fmt: skip
+               "64", "--max-modules", str(MAXM), "--seed", "0", "--pictures", "--out", str(out)])  # fmt: skip
     assert rc == 0
     text = capsys.readouterr().out
     assert "best design:" in text and "wrote" in text

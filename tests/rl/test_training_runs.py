@@ -128,7 +128,7 @@ def test_ddqn_search_with_the_checkpoint(full_run, tiny_library, tmp_path):
     (tmp_path / "tasks.json").write_text(json.dumps(tasks_to_json(tasks)))
     rc = main(["--library", str(tiny_library.path), "search", str(tmp_path / "tasks.json"),
                "--method", "ddqn", "--checkpoint", str(full_run), "--budget", "64",
-               "--beam-width", "8", "--max-modules", str(MAXM), "--top-k", "1", "--no-render",
+               "--beam-width", "8", "--max-modules", str(MAXM), "--top-k", "1",
                "--no-progress", "--out", str(tmp_path / "s")])  # fmt: skip
     assert rc == 0
     res = json.loads((tmp_path / "s" / "result.json").read_text())
