@@ -18,6 +18,7 @@ from modarm_jax.ik import Boxes, IKConfig, IKParams, merge_stage2, solve_failure
 from modarm_jax.kinematics import NUM_SLOTS, SMALL_SLOTS, Chain, trim_spheres
 from modarm_jax.library import Design, Library, as_designs
 from modarm_jax.objective import REACH_REWARD, W_J, W_M, design_cost
+from modarm_jax.reach.chain_store import stored_chain
 from modarm_jax.tasks import Tasks, inside_boxes, pad_boxes
 
 __all__ = ["DEFAULT_IK", "Evaluation", "evaluate", "cached_chain"]
@@ -77,17 +78,16 @@ _CHAINS_MAX = 256
 
 
 def cached_chain(design: Design, num_slots: int) -> Chain:
-    """compile_chain(design, num_slots), remembered for the last _CHAINS_MAX designs (the
-    same module objects): compiling from MJCF costs ~8 ms per design, and a search's final
-    check often meets designs already checked."""
+    """compile_chain(design, num_slots) (from the chain store on disk when it has it:
+    reach.chain_store), remembered for the last _CHAINS_MAX designs (the same module objects):
+    compiling from MJCF costs ~8 ms per design, and a search's final check often meets designs
+    already checked."""
     key = (tuple(map(id, design.modules)), num_slots)
     hit = _CHAINS.get(key)
     if hit is not None and all(a is b for a, b in zip(hit[0], design.modules, strict=True)):
         _CHAINS.move_to_end(key)
         return hit[1]
-    from modarm_jax.compiler import compile_chain  # MuJoCo's compiler loads on first use
-
-    chain = compile_chain(design, num_slots=num_slots)
+    chain = stored_chain(design, num_slots)  # MuJoCo's compiler loads only when not stored
     _CHAINS[key] = (design.modules, chain)  # holding the modules keeps their ids unique
     if len(_CHAINS) > _CHAINS_MAX:
         _CHAINS.popitem(last=False)

@@ -1,0 +1,65 @@
+"""Compiled chains kept on disk: compiler.compile_chain of a design, saved in `<cache>/chains/`
+(see compile_cache.py) and keyed by the content of the design's modules, the joint slots, the
+compiler's source and MuJoCo's version, so that a later process checks a known design without
+importing MuJoCo or compiling its MJCF (~0.3 s). Off when the compilation cache is off; an
+unreadable entry is compiled again."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import pickle
+from importlib import metadata
+from pathlib import Path
+
+from modarm_jax.host import atomic_write
+from modarm_jax.kinematics import Chain
+from modarm_jax.library import Design
+
+__all__ = ["stored_chain"]
+
+
+@functools.lru_cache(maxsize=1)
+def _compiler_hash() -> str:
+    """The chain compiler's source (compiler/, kinematics/chain.py) and MuJoCo's version."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256(metadata.version("mujoco").encode())
+    for path in sorted((root / "compiler").glob("*.py")) + [root / "kinematics" / "chain.py"]:
+        h.update(path.name.encode() + b"\0" + path.read_bytes())
+    return h.hexdigest()
+
+
+def _entry(design: Design, num_slots: int) -> Path | None:
+    from modarm_jax.compile_cache import cache_dir
+
+    root = cache_dir()
+    if root is None:
+        return None
+    content = [dataclasses.replace(m, path=Path()) for m in design.modules]
+    h = hashlib.sha256(pickle.dumps(content, protocol=pickle.HIGHEST_PROTOCOL))
+    h.update(f"|{num_slots}|{_compiler_hash()}".encode())
+    return root / "chains" / f"{h.hexdigest()[:32]}.pickle"
+
+
+def stored_chain(design: Design, num_slots: int) -> Chain:
+    """compiler.compile_chain(design, num_slots=num_slots), from the store when it holds the
+    design's chain, else compiled and stored."""
+    entry = _entry(design, num_slots)
+    if entry is not None:
+        try:
+            chain = pickle.loads(entry.read_bytes())
+            if isinstance(chain, Chain):
+                return chain
+        except Exception:  # no entry yet, or a torn or foreign one: compile again
+            pass
+    from modarm_jax.compiler import compile_chain  # MuJoCo's compiler loads on first use
+
+    chain = compile_chain(design, num_slots=num_slots)
+    if entry is not None:
+        try:
+            entry.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(entry, pickle.dumps(chain, protocol=pickle.HIGHEST_PROTOCOL))
+        except OSError:
+            pass
+    return chain
