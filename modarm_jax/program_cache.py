@@ -3,12 +3,12 @@
 JAX's persistent compilation cache (compile_cache.py) saves the compile, but every process still
 traces the Python function and lowers it before it can look the compiled program up: ~1-2 s for
 the IK solver or the search's reach program on a 2-core CPU. `call(name, fn, args, static)`
-compiles `fn` at the arguments' shapes once (through the persistent cache), keeps the executable
-in `<cache>/programs/` (jax.experimental.serialize_executable) and, in later processes, loads it
-(~0.3 s for the IK solver). An entry is keyed on the name, `static` (everything `fn` closes over
+compiles `fn` at the arguments' shapes once, keeps the executable in `<cache>/programs/`
+(jax.experimental.serialize_executable) and, in later processes, loads it (~0.3 s for the IK
+solver). An entry is keyed on the name, `static` (everything `fn` closes over
 that changes the program), the arguments' tree, shapes and dtypes, modarm_jax's source, JAX's
-version, the device, the CPU and XLA_FLAGS, so any change makes a new entry. Off when the
-compilation cache is off (then `fn(*args)`); an unreadable entry is compiled again. Like the
+version, the devices, the CPU and XLA_FLAGS, so any change makes a new entry. Off when the
+compilation cache is off (then jax.jit(fn)); an unreadable entry is compiled again. Like the
 persistent cache, the folder holds executable code: keep it private to its user.
 """
 
@@ -71,6 +71,7 @@ def _environment() -> str:
             device.platform,
             device.device_kind,
             device.client.platform_version,
+            str(jax.device_count()),
             _cpu(),
             os.environ.get("XLA_FLAGS", ""),
             str(jax.config.jax_enable_x64),

@@ -92,7 +92,8 @@ def solve_on_host(
     params: IKParams = IKParams(),  # noqa: B008
 ) -> IKResult:
     """`solve` for host code, with numpy results: through program_cache, so that a later
-    process with the same shapes loads the traced program instead of tracing it again."""
+    process with the same shapes loads the compiled program instead of tracing, lowering and
+    compiling it again."""
 
     def run(chain, target_pos, target_dir, key, boxes, params):
         return solve(chain, target_pos, target_dir, key, boxes, config, params)
