@@ -44,7 +44,6 @@ __all__ = [
 ]
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
 def solve(
     chain: Chain,
     target_pos: jax.Array,
@@ -63,6 +62,13 @@ def solve(
     boxes: None, shared Boxes [K], or per-target Boxes [B,K]; or a Grid (shared [nx,ny,nz] or
     per-target [B,nx,ny,nz]). Returns the best restart per target.
     """
+    return _solve(chain, target_pos, target_dir, key, boxes, config, params)
+
+
+@functools.partial(jax.jit, static_argnums=5)
+def _solve(chain, target_pos, target_dir, key, boxes, config: IKConfig, params) -> IKResult:
+    """solve's jitted body, every argument positional: jit keys its cache on how arguments are
+    passed, so calls with and without keywords (or defaults) share this one program."""
     chain, boxes, target_pos, target_dir = _solver_inputs(chain, boxes, target_pos, target_dir)
     B = target_pos.shape[0]
     S = chain.num_slots

@@ -41,8 +41,9 @@ def test_collisions(chain6_spheres):
     box = Boxes(
         lo=np.array([[0.3, 0.3, 0.0]]), hi=np.array([[0.6, 0.6, 0.4]]), mask=np.ones(1, bool)
     )
-    shared = solve(ch, p, n, jax.random.key(8), boxes=_per_target(box, m))
-    batched = solve(_per_target(ch, m), p, n, jax.random.key(8), boxes=_per_target(box, m))
+    shared = solve(ch, p, n, jax.random.key(8), boxes=_per_target(box, m), config=NOFLOOR)
+    batched = solve(_per_target(ch, m), p, n, jax.random.key(8), boxes=_per_target(box, m),
+                    config=NOFLOOR)  # fmt: skip
     np.testing.assert_allclose(shared.q, batched.q, atol=1e-4)
     assert np.array_equal(shared.reached, batched.reached)
     assert np.array_equal(shared.collision_free, batched.collision_free)
@@ -57,10 +58,10 @@ def test_lane_sphere_centres_match_the_readable_kinematics(library):
     chains = [as_f32_chain(compile_chain(library.design(n), num_slots=8)) for n in (long, short)]
     rng = np.random.default_rng(0)
     q = jnp.asarray(rng.uniform(-3, 3, (2, 2, 8)), jnp.float32)  # [C, B, S]
-    ref = jax.vmap(jax.vmap(sphere_centres, (None, 0)), (None, 0))
-    got = lanes_sphere_centres(chains[0], pack_chain(chains[0]), q)
-    np.testing.assert_allclose(got, ref(chains[0], q), atol=2e-5)
+    # jitted whole (op by op, every primitive would compile on its own)
+    lanes = jax.jit(lambda c, q: lanes_sphere_centres(c, pack_chain(c), q))
+    ref = jax.jit(jax.vmap(jax.vmap(sphere_centres, (None, 0)), (None, 0)))
+    np.testing.assert_allclose(lanes(chains[0], q), ref(chains[0], q), atol=2e-5)
     both = jax.tree.map(lambda *x: jnp.stack(x), *chains)  # per target
-    got = lanes_sphere_centres(both, pack_chain(both), q)
-    want = jax.vmap(jax.vmap(sphere_centres, (0, 0)), (None, 0))(both, q)
-    np.testing.assert_allclose(got, want, atol=2e-5)
+    want = jax.jit(jax.vmap(jax.vmap(sphere_centres, (0, 0)), (None, 0)))(both, q)
+    np.testing.assert_allclose(lanes(both, q), want, atol=2e-5)

@@ -70,15 +70,15 @@ def test_grid_check_equals_box_check_over_occupied_cells():
     G = 6
     density = np.array([0.0, 0.005, 0.02, 0.2, 0.5, 1.0])
     occ = jnp.asarray(rng.random((G, 8, 8, 4)) < density[:, None, None, None])
-    boxes = jax.vmap(grid_boxes)(occ)
+    boxes = jax.jit(jax.vmap(grid_boxes))(occ)  # jitted whole: one program per check
     centres = jnp.asarray(
         rng.uniform([-1.2, -1.2, -0.2], [1.2, 1.2, 1.2], (G, 700, 1, 3)), jnp.float32
     )
     radius = jnp.asarray(rng.uniform(0.0, 0.4, (G, 700, 1)), jnp.float32)
-    by_grid = jax.vmap(jax.vmap(lambda c, r, o: grid_collides(c, r, Grid(o)), (0, 0, None)))(
-        centres, radius, occ
-    )
-    by_box = jax.vmap(jax.vmap(collides, (0, 0, None)))(centres, radius, boxes)
+    by_grid = jax.jit(
+        jax.vmap(jax.vmap(lambda c, r, o: grid_collides(c, r, Grid(o)), (0, 0, None)))
+    )(centres, radius, occ)
+    by_box = jax.jit(jax.vmap(jax.vmap(collides, (0, 0, None))))(centres, radius, boxes)
     assert 0.1 < float(np.mean(by_box[3])) < 0.9  # both outcomes are common
     assert not np.any(by_box[0])
     np.testing.assert_array_equal(by_grid, by_box)

@@ -8,7 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from modarm_jax.ik import IKConfig, IKParams, solve, solve_two_stage
+from modarm_jax.compile_cache import count_compilations
+from modarm_jax.ik import IKConfig, IKParams, solve, solve_on_host, solve_two_stage
 from modarm_jax.kinematics import fk, reference_6dof, serial_chain
 
 B = 1024  # one batch shape for the 15-slot solver tests, so they share one compilation
@@ -51,18 +52,21 @@ def test_fk_targets_reached(chain15, targets15, solved15, task_err):
 def test_two_stage_fixes_first_stage_failures(chain6_spheres):
     ch, p, n = chain6_spheres
     cfg = IKConfig(iterations=12, stage2_iterations=48, stage2_min_batch=64, floor=False)
-    one = solve(ch, p, n, jax.random.key(2), config=cfg, params=STRICT)
+    k1, _ = jax.random.split(jax.random.key(2))  # the first stage's key in solve_two_stage
+    one = solve_on_host(ch, p, n, k1, None, cfg, STRICT)  # the first stage's own program
     two = solve_two_stage(ch, p, n, jax.random.key(2), config=cfg, params=STRICT)
     assert np.mean(one.reached) < 0.95 and np.mean(two.reached) >= 0.98
     assert np.all(np.asarray(two.reached)[np.asarray(one.reached)])
 
 
 def test_no_recompilation_on_second_call(chain15, targets15, solved15):
+    """Other targets, key and numeric parameters, given by keyword: the same program."""
     p, n, _ = targets15
-    before = solve._cache_size()
-    r = solve(chain15, p + 0.01, n, jax.random.key(7), params=IKParams(damping=3e-3))
-    r.q.block_until_ready()
-    assert solve._cache_size() == before
+    key = jax.random.key(7)
+    with count_compilations() as names:
+        r = solve(chain15, p + 0.01, n, key, params=IKParams(damping=3e-3))
+        r.q.block_until_ready()
+    assert not [x for x in names if "solve" in x], names
 
 
 def test_unreachable_never_reached(chain15):

@@ -65,7 +65,7 @@ def test_assemble_chain_equals_compile_chain(which, request):
 def test_padding_slots_are_identities(library):
     tables = module_tables(library)
     idx = jnp.asarray(design_indices(library, ["base_flange", "shoulder", "gripper"]))
-    ch = assemble_chain(tables, idx)
+    ch = jax.jit(assemble_chain)(tables, idx)  # one program, not one per primitive
     assert int(ch.num_joints) == 1 and ch.num_slots == 15
     # slot 3 (first empty module) carries the gripper's in->tool offset, the rest are identities
     np.testing.assert_allclose(ch.pos[3], library["gripper"].T_seg_out[:3, 3], atol=1e-7)

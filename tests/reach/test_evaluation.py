@@ -1,6 +1,7 @@
 """evaluate(): reached flags, scores, solutions re-checked with MuJoCo C, obstacles, determinism.
 
-All calls share one IK configuration and 64-lane buckets so the solver compiles once or twice.
+All calls share one IK configuration (its second stage runs on the first stage's program) and
+the lane buckets, so the solver compiles once per obstacle bucket.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from modarm_jax.compiler import design_mjcf
 from modarm_jax.ik import IKConfig
 
 SLOTS = 8
-CFG = IKConfig(restarts=4, stage2_restarts=4)
+CFG = IKConfig(restarts=4, stage2_restarts=8, stage2_iterations=96)  # stage 2 on stage 1's program
 
 LONG = ["base_pedestal", "shoulder", "bend_90", "elbow", "link_350", "bend_90", "elbow",
         "link_200", "bend_90", "wrist", "gripper"]  # fmt: skip

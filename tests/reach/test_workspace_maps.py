@@ -42,8 +42,9 @@ def fk_targets(library):
     q = np.random.default_rng(0).uniform(lo, hi, size=(8 * N_FK, lo.size)).astype(np.float32)
     cube = obstacle_boxes(CUBE)
     boxes = Boxes(jnp.asarray(cube[:, 0]), jnp.asarray(cube[:, 1]), jnp.ones(1, bool))
-    p, R = jax.vmap(kinematics.fk, (None, 0))(chain, q)
-    free = jax.vmap(lambda qq: lane_collision_free(chain, qq, boxes, True))(q)
+    # jitted whole (op by op, every primitive would compile on its own)
+    p, R = jax.jit(jax.vmap(kinematics.fk, (None, 0)))(chain, q)
+    free = jax.jit(jax.vmap(lambda qq: lane_collision_free(chain, qq, boxes, True)))(q)
     p, n = np.asarray(p), np.asarray(R)[:, :, 2]
     keep = np.asarray(free) & np.all(np.abs(p[:, :2]) <= 1, 1) & (p[:, 2] >= 0) & (p[:, 2] <= 1)
     keep &= ~inside_boxes(p, cube[:, 0], cube[:, 1], np.ones(1, bool))

@@ -123,7 +123,7 @@ def test_step_batch_equals_vmapped_step(env, E):
     of 4)."""
     e, _, _, _ = env
     keys = jax.random.split(jax.random.key(1), E)
-    obs, state = jax.vmap(e.reset, in_axes=(0, None))(keys, PARAMS)
+    obs, state = jax.jit(jax.vmap(e.reset, in_axes=(0, None)))(keys, PARAMS)
     vstep = jax.jit(jax.vmap(e.step, in_axes=(0, 0, 0, None)))
     bstep = jax.jit(e.step_batch)
     rng = np.random.default_rng(0)
@@ -189,7 +189,7 @@ def test_step_batch_runs_reach_only_when_an_episode_ends(num_envs):
 
     e = make_env(table, reach_fn, num_slots=SLOTS)
     keys = jax.random.split(jax.random.key(0), num_envs)
-    _, state = jax.vmap(e.reset, in_axes=(0, None))(keys, PARAMS)
+    _, state = jax.jit(jax.vmap(e.reset, in_axes=(0, None)))(keys, PARAMS)
     acts = jnp.zeros((num_envs,), jnp.int32)
     hlo = jax.jit(e.step_batch).lower(keys, state, acts, PARAMS).compile().as_text()
     found = _hlo_paths_through(hlo, "reach_under_test", "conditional")
