@@ -80,7 +80,8 @@ def _environment() -> str:
 
 
 def _aval(x) -> tuple | None:
-    """(shape, dtype, weak type) of a leaf; None for a dtype export cannot carry (typed keys)."""
+    """(shape, dtype, weak type) of a leaf; None for an extended dtype (typed PRNG keys), which
+    takes the plain jit path."""
     import jax
 
     a = jax.typeof(x)
