@@ -10,11 +10,13 @@ If s' has no valid action (e.g. after an end-effector) the bootstrap term is 0; 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
-import optax
+
+if TYPE_CHECKING:
+    import optax
 
 __all__ = [
     "ALGOS",
@@ -106,6 +108,8 @@ def loss_fn(
 def make_optimizer(learning_rate: jax.Array | float, max_grad_norm: float | None = None):
     """adam(learning_rate) with optional global-norm gradient clipping (static max_grad_norm).
     `learning_rate` may be a traced scalar (vmapped hyperparameter)."""
+    import optax  # loads with the first training program (a search with a network needs none)
+
     adam = optax.adam(learning_rate)
     return (
         adam
@@ -131,5 +135,7 @@ def update_step(
     (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(
         params, target_params, q_apply, obs, action, reward, done, next_obs, weights, gamma, double
     )
+    import optax
+
     updates, opt_state = optimizer.update(grads, opt_state, params)
     return optax.apply_updates(params, updates), opt_state, loss, aux

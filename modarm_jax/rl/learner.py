@@ -22,7 +22,6 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 from flax import struct
 
 from modarm_jax.rl import dqn as dqn
@@ -253,6 +252,8 @@ def make_train_fns(config: TrainConfig, env: Env | None = None) -> TrainFns:
             state.params, state.target_params, state.opt_state, rep, k_learn, hp, can_learn
         )
         step = state.step + 1
+        import optax  # loads with the first training program (see dqn.make_optimizer)
+
         target = optax.periodic_update(params, state.target_params, step, config.target_sync_period)
         new_state = state.replace(
             params=params,
