@@ -1,13 +1,16 @@
 """Host-side utilities shared by the loaders, the CLI and the run writers: reading a user's
-JSON, atomic file writes, JSON conversion, integer argument checks and text tables."""
+JSON, atomic file writes, the entries of the on-disk caches, JSON conversion, integer argument
+checks and text tables."""
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
+import pickle
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +23,9 @@ __all__ = [
     "to_device",
     "read_json",
     "atomic_write",
+    "files_hash",
+    "read_pickle",
+    "write_pickle",
     "to_jsonable",
     "check_int",
     "format_table",
@@ -58,6 +64,39 @@ def atomic_write(path: Path, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def files_hash(root: Path, paths: Iterable[Path], *extra: str) -> str:
+    """A hex key of the files' names (relative to root) and bytes, in order, and of the extra
+    strings: the cache entries made from source code go stale when any of them changes."""
+    h = hashlib.sha256("|".join(extra).encode())
+    for path in paths:
+        h.update(str(Path(path).relative_to(root)).encode() + b"\0" + Path(path).read_bytes())
+    return h.hexdigest()
+
+
+def read_pickle(entry: Path | None, kind: type) -> Any:
+    """The object of type `kind` pickled in a cache entry; None when there is no entry (or no
+    cache: entry None) or it is torn or foreign."""
+    if entry is None:
+        return None
+    try:
+        obj = pickle.loads(entry.read_bytes())
+    except Exception:  # missing, torn or foreign
+        return None
+    return obj if isinstance(obj, kind) else None
+
+
+def write_pickle(entry: Path | None, obj: Any) -> None:
+    """Pickle obj into a cache entry (atomically); silently nothing without a cache (entry None)
+    or when the folder cannot be written."""
+    if entry is None:
+        return
+    try:
+        entry.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(entry, pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
+    except OSError:
+        pass
 
 
 def to_jsonable(x: Any, nonfinite_as_none: bool = False) -> Any:

@@ -17,12 +17,11 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
-import pickle
 from collections.abc import Callable, Hashable
 from pathlib import Path
 from typing import Any
 
-from modarm_jax.host import atomic_write
+from modarm_jax.host import files_hash, read_pickle, write_pickle
 
 __all__ = ["call", "clear_memory", "prng_key", "split", "fold_in"]
 
@@ -40,10 +39,7 @@ def clear_memory() -> None:
 def _source_hash() -> str:
     """A hash of modarm_jax's source: any change to the package makes every entry stale."""
     root = Path(__file__).parent
-    h = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
-        h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
-    return h.hexdigest()
+    return files_hash(root, sorted(root.rglob("*.py")))
 
 
 @functools.lru_cache(maxsize=1)
@@ -59,7 +55,9 @@ def _cpu() -> str:
     return hashlib.sha256("".join(sorted(set(lines))).encode()).hexdigest()[:16]
 
 
+@functools.lru_cache(maxsize=1)
 def _environment() -> str:
+    """JAX's version, the devices, the CPU and the XLA settings (fixed once JAX has a backend)."""
     import jax
     import jaxlib
 
@@ -150,10 +148,10 @@ def _load(entry: Path) -> tuple[Callable, Any] | None:
     """The executable and output tree kept in entry; None when missing or unreadable."""
     from jax.experimental import serialize_executable
 
+    data = read_pickle(entry, dict)
     try:
-        data = pickle.loads(entry.read_bytes())
         return serialize_executable.deserialize_and_load(*data["executable"]), data["out_tree"]
-    except Exception:  # no entry yet, or a torn or foreign one
+    except Exception:  # no entry yet (data None), or a foreign one
         return None
 
 
@@ -175,14 +173,10 @@ def _compile(entry: Path, signature: tuple, fn: Callable, digest: str) -> tuple[
     specs = [jax.ShapeDtypeStruct(s, d, weak_type=w) for s, d, w in avals]
     compiled = jax.jit(flat).lower(*specs).compile()
     try:
-        payload = {
-            "executable": serialize_executable.serialize(compiled),
-            "out_tree": box["out_tree"],
-        }
-        entry.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(entry, pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL))
-    except (OSError, ValueError, NotImplementedError):  # read-only folder, unserializable
-        pass
+        executable = serialize_executable.serialize(compiled)
+    except (ValueError, NotImplementedError):  # not serializable: this process only
+        return compiled, box["out_tree"]
+    write_pickle(entry, {"executable": executable, "out_tree": box["out_tree"]})
     return compiled, box["out_tree"]
 
 

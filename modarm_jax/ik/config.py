@@ -34,6 +34,11 @@ class IKConfig:
     floor: bool = True
     collision_candidates: int = 2
 
+    @property
+    def has_stage2(self) -> bool:
+        """Whether the failures of the first stage get a second one."""
+        return self.stage2_restarts > 0 and self.stage2_iterations > 0
+
 
 @struct.dataclass
 class IKParams:

@@ -265,7 +265,7 @@ def solve_two_stage(
     k1, k2 = program_cache.split(key)
     res = solve_on_host(chain, target_pos, target_dir, k1, boxes, config, params)
     fail = np.flatnonzero(~np.asarray(res.reached))
-    if fail.size == 0 or config.stage2_restarts < 1 or config.stage2_iterations < 1:
+    if fail.size == 0 or not config.has_stage2:
         return res
 
     def inputs(idx):

@@ -9,10 +9,9 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
-import pickle
 from pathlib import Path
 
-from modarm_jax.host import atomic_write
+from modarm_jax.host import files_hash, read_pickle, write_pickle
 from modarm_jax.library.modules import Module
 
 __all__: list[str] = []
@@ -22,10 +21,7 @@ __all__: list[str] = []
 def _parser_hash() -> str:
     """A hash of the parser's source (a change to it makes every entry stale)."""
     here = Path(__file__).parent
-    h = hashlib.sha256()
-    for name in ("urdf.py", "modules.py", "parse_cache.py"):
-        h.update((here / name).read_bytes())
-    return h.hexdigest()[:16]
+    return files_hash(here, [here / n for n in ("urdf.py", "modules.py", "parse_cache.py")])
 
 
 def _entry(data: bytes, max_joints: int) -> Path | None:
@@ -40,23 +36,10 @@ def _entry(data: bytes, max_joints: int) -> Path | None:
 
 def cached_module(data: bytes, max_joints: int, path: Path) -> Module | None:
     """The module parsed earlier from these URDF bytes, at `path`; None when not cached."""
-    entry = _entry(data, max_joints)
-    if entry is None or not entry.is_file():
-        return None
-    try:
-        module = pickle.loads(entry.read_bytes())
-    except Exception:  # a torn or foreign entry: parse again
-        return None
-    return dataclasses.replace(module, path=path) if isinstance(module, Module) else None
+    module = read_pickle(_entry(data, max_joints), Module)
+    return None if module is None else dataclasses.replace(module, path=path)
 
 
 def keep_module(data: bytes, max_joints: int, module: Module) -> None:
     """Cache a parsed module (silently nothing when the folder cannot be written)."""
-    entry = _entry(data, max_joints)
-    if entry is None:
-        return
-    try:
-        entry.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(entry, pickle.dumps(module, protocol=pickle.HIGHEST_PROTOCOL))
-    except OSError:
-        pass
+    write_pickle(_entry(data, max_joints), module)

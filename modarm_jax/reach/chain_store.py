@@ -13,7 +13,7 @@ import pickle
 from importlib import metadata
 from pathlib import Path
 
-from modarm_jax.host import atomic_write
+from modarm_jax.host import files_hash, read_pickle, write_pickle
 from modarm_jax.kinematics import Chain
 from modarm_jax.library import Design
 
@@ -24,10 +24,8 @@ __all__ = ["stored_chain"]
 def _compiler_hash() -> str:
     """The chain compiler's source (compiler/, kinematics/chain.py) and MuJoCo's version."""
     root = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256(metadata.version("mujoco").encode())
-    for path in sorted((root / "compiler").glob("*.py")) + [root / "kinematics" / "chain.py"]:
-        h.update(path.name.encode() + b"\0" + path.read_bytes())
-    return h.hexdigest()
+    paths = sorted((root / "compiler").glob("*.py")) + [root / "kinematics" / "chain.py"]
+    return files_hash(root, paths, metadata.version("mujoco"))
 
 
 def _entry(design: Design, num_slots: int) -> Path | None:
@@ -46,20 +44,10 @@ def stored_chain(design: Design, num_slots: int) -> Chain:
     """compiler.compile_chain(design, num_slots=num_slots), from the store when it holds the
     design's chain, else compiled and stored."""
     entry = _entry(design, num_slots)
-    if entry is not None:
-        try:
-            chain = pickle.loads(entry.read_bytes())
-            if isinstance(chain, Chain):
-                return chain
-        except Exception:  # no entry yet, or a torn or foreign one: compile again
-            pass
-    from modarm_jax.compiler import compile_chain  # MuJoCo's compiler loads on first use
+    chain = read_pickle(entry, Chain)
+    if chain is None:
+        from modarm_jax.compiler import compile_chain  # MuJoCo's compiler loads on first use
 
-    chain = compile_chain(design, num_slots=num_slots)
-    if entry is not None:
-        try:
-            entry.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(entry, pickle.dumps(chain, protocol=pickle.HIGHEST_PROTOCOL))
-        except OSError:
-            pass
+        chain = compile_chain(design, num_slots=num_slots)
+        write_pickle(entry, chain)
     return chain

@@ -185,7 +185,7 @@ def _solve_lanes(
         parts.append(tree_take(res, slice(0, len(idx))))
     res = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
     fail = np.flatnonzero(~np.asarray(res.reached))
-    if fail.size and cfg.stage2_restarts > 0 and cfg.stage2_iterations > 0:
+    if fail.size and cfg.has_stage2:
         res2 = solve_failures(lambda i: inputs(fail[i]), fail.size, k2, cfg, prm, B_max)
         res = merge_stage2(res, fail, res2, prm)
     out = {name: np.asarray(getattr(res, name)) for name in ("within_limits", "collision_free")}

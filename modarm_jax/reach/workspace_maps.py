@@ -100,7 +100,7 @@ def _check_settings(library, design, targets, key, obstacles, chunk, devices, re
         raise WorkspaceError(
             f"ik_config: restarts and iterations must be >= 1, got {cfg.restarts}, {cfg.iterations}"
         )
-    two_stage = two_stage and cfg.stage2_restarts > 0 and cfg.stage2_iterations > 0
+    two_stage = two_stage and cfg.has_stage2
     d = design if isinstance(design, Design) else library.design(design)
     k_sample, k1, k2 = stage_keys(as_key(key))
     return _Settings(chunk, eps_p, eps_n, devs, direction, region, extra, cfg, two_stage, d,
