@@ -124,7 +124,7 @@ def fk_tasks(lib, names, n: int, seed: int, eps: float):
     return d, make_tasks(pos, dirs, eps_p=eps, eps_n=eps)
 
 
-def defaults_run(n: int, seed: int, repeats: int = 3) -> dict:
+def defaults_run(n: int, seed: int, repeats: int = 7) -> dict:
     """Child process: evaluate() on n FK targets with the former and today's default solver
     settings, each compiled by one untimed call, then timed `repeats` times (median)."""
     import statistics
@@ -172,7 +172,7 @@ def defaults_main(args) -> int:
     result = {
         "command": f"python experiments/bench_evaluate.py --defaults --targets {args.targets[0]}",
         "what": "evaluate(library, design, tasks) with the former default IKConfig and with "
-        "reach.DEFAULT_IK, the same tasks and key, warm (median of 3 calls after one compiling "
+        "reach.DEFAULT_IK, the same tasks and key, warm (median of 7 calls after one compiling "
         "call), one fresh process",
         "design": list(DESIGN6),
         "targets": f"{args.targets[0]} forward-kinematics poses of random in-limit joint angles "

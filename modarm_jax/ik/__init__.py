@@ -5,6 +5,7 @@ from modarm_jax.ik.collision import (
     collides,
     grid_collides,
     lane_collision_free,
+    lanes_floor_free,
     lanes_sphere_centres,
 )
 from modarm_jax.ik.config import Boxes, IKConfig, IKParams, IKResult
@@ -24,6 +25,7 @@ __all__ = [
     "Grid",
     "grid_collides",
     "lane_collision_free",
+    "lanes_floor_free",
     "lanes_sphere_centres",
     "IKConfig",
     "IKParams",

@@ -18,6 +18,7 @@ __all__ = [
     "Grid",
     "grid_collides",
     "lane_collision_free",
+    "lanes_floor_free",
     "lanes_sphere_centres",
 ]
 
@@ -109,10 +110,41 @@ def lane_collision_free(
 
 def lanes_sphere_centres(chain: Chain, P: jax.Array, q_lanes: jax.Array) -> jax.Array:
     """Collision sphere centres [C, B, P, 3] [m] for joint values q_lanes [C, B, S] of the
-    packed chain P (shared, or one per target b). The frames F_0 (identity) .. F_S of all
-    lanes come from a scan over the slots (one small kernel per slot step; inactive slots at
-    q = 0, as kinematics.frames), then one gather per sphere: the readable vmapped kinematics
-    made ~90 kernels of per-slot slices and 3x3 dots, each costing compile time."""
+    packed chain P (shared, or one per target b): the frames of _lanes_frames, then one gather
+    per sphere (the readable vmapped kinematics made ~90 kernels of per-slot slices and 3x3
+    dots, each costing compile time)."""
+    C, B, S = q_lanes.shape
+    Fr = jnp.moveaxis(_lanes_frames(P, q_lanes), (0, 1), (2, 3))  # [C, B, S+1, 12]
+    slot = jnp.broadcast_to(chain.sphere_slot, (B, chain.sphere_slot.shape[-1]))
+    G = jnp.take_along_axis(Fr, slot[None, :, :, None], axis=2)  # [C, B, P, 12]
+    sp = jnp.broadcast_to(chain.sphere_pos, (B, *chain.sphere_pos.shape[-2:]))[None]
+    return jnp.stack(
+        [
+            G[..., i] * sp[..., 0] + G[..., 3 + i] * sp[..., 1] + G[..., 6 + i] * sp[..., 2]
+            + G[..., 9 + i]
+            for i in range(3)
+        ],
+        axis=-1,
+    )  # fmt: skip
+
+
+def lanes_floor_free(chain: Chain, P: jax.Array, q_lanes: jax.Array) -> jax.Array:
+    """[C, B] flags: no sphere moved by a joint (frame >= 1) with its centre below z = 0, for
+    joint values q_lanes [C, B, S] of one shared chain (sphere arrays [P]). Lanes stay the last
+    axis and each sphere's frame is one row gather, ~3x faster on CPU than the per-lane
+    centres of lanes_sphere_centres."""
+    Fr = _lanes_frames(P, q_lanes)  # [S+1, 12, C, B]
+    G = Fr[chain.sphere_slot]  # [P, 12, C, B]
+    sp = chain.sphere_pos[:, :, None, None]
+    z = G[:, 2] * sp[:, 0] + G[:, 5] * sp[:, 1] + G[:, 8] * sp[:, 2] + G[:, 11]  # [P, C, B]
+    moving = ((chain.sphere_slot > 0) & (chain.sphere_radius > 0))[:, None, None]
+    return ~jnp.any(moving & (z < 0.0), axis=0)
+
+
+def _lanes_frames(P: jax.Array, q_lanes: jax.Array) -> jax.Array:
+    """The frames F_0 (identity) .. F_S [S+1, 12, C, B] (rotation columns, then position) of
+    all lanes at q_lanes [C, B, S] of the packed chain P: a scan over the slots (one small
+    kernel per slot step; inactive slots at q = 0, as kinematics.frames)."""
     C, B, S = q_lanes.shape
     lane = P.shape[1:]
     slots = P[: SLOT_ROWS * S].reshape(S, SLOT_ROWS, *lane)
@@ -129,15 +161,4 @@ def lanes_sphere_centres(chain: Chain, P: jax.Array, q_lanes: jax.Array) -> jax.
     eye = jnp.asarray([1, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0], jnp.float32)
     F0 = jnp.broadcast_to(eye[:, None, None], (12, C, B))
     _, Fs = jax.lax.scan(step, F0, (slots, jnp.moveaxis(q_lanes, -1, 0)))
-    Fr = jnp.moveaxis(jnp.concatenate([F0[None], Fs]), (0, 1), (2, 3))  # [C, B, S+1, 12]
-    slot = jnp.broadcast_to(chain.sphere_slot, (B, chain.sphere_slot.shape[-1]))
-    G = jnp.take_along_axis(Fr, slot[None, :, :, None], axis=2)  # [C, B, P, 12]
-    sp = jnp.broadcast_to(chain.sphere_pos, (B, *chain.sphere_pos.shape[-2:]))[None]
-    return jnp.stack(
-        [
-            G[..., i] * sp[..., 0] + G[..., 3 + i] * sp[..., 1] + G[..., 6 + i] * sp[..., 2]
-            + G[..., 9 + i]
-            for i in range(3)
-        ],
-        axis=-1,
-    )  # fmt: skip
+    return jnp.concatenate([F0[None], Fs])

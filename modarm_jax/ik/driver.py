@@ -18,7 +18,12 @@ import numpy as np
 
 from modarm_jax import program_cache
 from modarm_jax.host import tree_take
-from modarm_jax.ik.collision import Grid, free_given_centres, lanes_sphere_centres
+from modarm_jax.ik.collision import (
+    Grid,
+    free_given_centres,
+    lanes_floor_free,
+    lanes_sphere_centres,
+)
 from modarm_jax.ik.config import Boxes, IKConfig, IKParams, IKResult
 from modarm_jax.ik.fastmath import fused_outputs
 from modarm_jax.ik.kernel import (
@@ -196,26 +201,36 @@ def _collision_candidates(lanes: tuple, C: int, params: IKParams) -> tuple:
 def _lanes_free(
     chain: Chain, P: jax.Array, q_lanes: jax.Array, boxes: Boxes | Grid | None, floor: bool
 ) -> jax.Array:
-    """Collision-free flags [R, B] of the lanes q_lanes [R, B, S] (obstacles and floor)."""
+    """Collision-free flags [R, B] of the lanes q_lanes [R, B, S] (obstacles and floor). A box
+    set whose every box is padding (tasks without obstacles) gets the floor check only."""
     R, B = q_lanes.shape[:2]
-    if boxes is None and not floor:
-        return jnp.ones((R, B), bool)
-    if boxes is None:
-        box_axis = None
-    elif isinstance(boxes, Grid):
-        box_axis = None if boxes.occupancy.ndim == 3 else 0
-    else:
-        box_axis = None if boxes.mask.ndim == 1 else 0
     chain_axis = 0 if chain.lower.ndim == 2 else None
 
-    centres = lanes_sphere_centres(chain, P, q_lanes)  # [R, B, P, 3]
+    def checked(bx):
+        box_axis = None
+        if isinstance(bx, Grid):
+            box_axis = None if bx.occupancy.ndim == 3 else 0
+        elif bx is not None:
+            box_axis = None if bx.mask.ndim == 1 else 0
+        centres = lanes_sphere_centres(chain, P, q_lanes)  # [R, B, P, 3]
 
-    def lane_free(ct, rad, slot, bx):
-        return free_given_centres(ct, rad, slot, bx, floor)
+        def lane_free(ct, rad, slot, bx):
+            return free_given_centres(ct, rad, slot, bx, floor)
 
-    f = jax.vmap(lane_free, in_axes=(0, chain_axis, chain_axis, box_axis))  # over targets
-    f = jax.vmap(f, in_axes=(0, None, None, None))  # over restarts
-    return f(centres, chain.sphere_radius, chain.sphere_slot, boxes)
+        f = jax.vmap(lane_free, in_axes=(0, chain_axis, chain_axis, box_axis))  # over targets
+        f = jax.vmap(f, in_axes=(0, None, None, None))  # over restarts
+        return f(centres, chain.sphere_radius, chain.sphere_slot, bx)
+
+    def floor_only(_=None):
+        if not floor:
+            return jnp.ones((R, B), bool)
+        return lanes_floor_free(chain, P, q_lanes) if chain_axis is None else checked(None)
+
+    if boxes is None:
+        return floor_only()
+    if isinstance(boxes, Grid):
+        return checked(boxes)
+    return jax.lax.cond(jnp.any(boxes.mask), checked, floor_only, boxes)
 
 
 def _best_restart(q_lanes, pos_err, dir_err, within, err, free, params: IKParams) -> IKResult:

@@ -8,7 +8,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from modarm_jax.compiler import compile_chain
-from modarm_jax.ik import Boxes, IKConfig, as_f32_chain, lanes_sphere_centres, pack_chain, solve
+from modarm_jax.ik import (
+    Boxes,
+    IKConfig,
+    as_f32_chain,
+    lanes_floor_free,
+    lanes_sphere_centres,
+    pack_chain,
+    solve,
+)
 from modarm_jax.kinematics import sphere_centres
 
 NOFLOOR = IKConfig(floor=False)  # the synthetic chains have no floor
@@ -65,3 +73,31 @@ def test_lane_sphere_centres_match_the_readable_kinematics(library):
     both = jax.tree.map(lambda *x: jnp.stack(x), *chains)  # per target
     want = jax.jit(jax.vmap(jax.vmap(sphere_centres, (0, 0)), (None, 0)))(both, q)
     np.testing.assert_allclose(lanes(both, q), want, atol=2e-5)
+
+
+def test_floor_check_of_a_shared_chain_matches_the_sphere_centres(library):
+    """lanes_floor_free (lanes-last frames, the solver's path when no box is active) flags the
+    same lanes as the per-lane sphere centres: some sphere moved by a joint below z = 0."""
+    names = ["base_pedestal", "shoulder", "bend_90", "elbow", "link_350", "wrist", "gripper"]
+    ch = as_f32_chain(compile_chain(library.design(names), num_slots=8))
+    q = jnp.asarray(np.random.default_rng(1).uniform(-3, 3, (2, 64, 8)), jnp.float32)
+
+    def both(c, q):
+        ct = lanes_sphere_centres(c, pack_chain(c), q)  # [C, B, P, 3]
+        moving = (c.sphere_slot > 0) & (c.sphere_radius > 0)
+        return lanes_floor_free(c, pack_chain(c), q), ~jnp.any(moving & (ct[..., 2] < 0), -1)
+
+    fast, ref = jax.jit(both)(ch, q)
+    np.testing.assert_array_equal(fast, ref)
+    assert 0 < np.mean(fast) < 1  # both kinds of lanes occur
+
+
+def test_an_empty_box_set_checks_only_the_floor(chain6_spheres):
+    """Padded boxes that are all masked give what no boxes give, floor included."""
+    ch, p, n = chain6_spheres
+    m = len(p)
+    off = Boxes(lo=np.zeros((m, 2, 3)), hi=np.ones((m, 2, 3)), mask=np.zeros((m, 2), bool))
+    r_off = solve(ch, p, n, jax.random.key(3), boxes=off)
+    r_none = solve(ch, p, n, jax.random.key(3))
+    for name in ("reached", "collision_free", "q"):
+        np.testing.assert_array_equal(getattr(r_off, name), getattr(r_none, name))
