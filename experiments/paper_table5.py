@@ -2,7 +2,9 @@
 obstacle cubes each), comparing exhaustive (bounded length), GA and random search with the
 paper's DQN and DDQN+PER rows.
 
-Per method: (1) share of groups with a feasible design, (2) average mass [kg] and (3) average
+Solutions are accepted as the paper does (`--constraints paper`, the default: tolerances, joint
+limits, obstacles, floor); `--constraints physical` also requires no self-collision and static
+joint torques within the efforts. The output states which. Per method: (1) share of groups with a feasible design, (2) average mass [kg] and (3) average
 number of modules of the feasible designs, (4) average wall time per group [s]. Writes
 experiments/results/paper_table5.json and .md.
 
@@ -153,6 +155,9 @@ def main(argv=None) -> int:
     ap.add_argument("--eps-p", type=float, default=0.1)
     ap.add_argument("--eps-n", type=float, default=0.1)
     ap.add_argument("--library", default=None)
+    ap.add_argument("--constraints", default="paper", choices=["paper", "physical"],
+                    help="acceptance of a solution: the paper's (default, the Table 5 "
+                    "protocol) or also no self-collision and joint torques within the efforts")  # fmt: skip
     ap.add_argument("--rl-preset", default="paper16", choices=sorted(PRESETS),
                     help="training preset of the dqn / ddqn_per rows")  # fmt: skip
     ap.add_argument("--rl-budget", type=int, default=32, help="designs per group (dqn, ddqn_per)")
@@ -227,7 +232,8 @@ def main(argv=None) -> int:
                 kw = {"method": m, "budget": args.budget}
             kw.setdefault("method", m)
             t0 = time.perf_counter()
-            r = search(tasks, lib, key=args.seed * 1000 + g, top_k=2, progress=False, **kw)
+            r = search(tasks, lib, key=args.seed * 1000 + g, top_k=2, progress=False,
+                       constraints=args.constraints, **kw)  # fmt: skip
             dt = time.perf_counter() - t0
             rows[name].append(
                 {
@@ -254,6 +260,7 @@ def main(argv=None) -> int:
             "groups": args.groups,
             "seed": args.seed,
             "budget": args.budget,
+            "constraints": args.constraints,
             "exhaustive_max_modules": bound,
             "max_obstacles": args.max_obstacles,
             "eps_p": args.eps_p,

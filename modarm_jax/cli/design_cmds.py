@@ -12,7 +12,13 @@ from pathlib import Path
 import numpy as np
 
 from modarm_jax.cli.library_cmds import library_from_args
-from modarm_jax.cli.options import PresetChoices, add_ik_options, ik_config_from_args
+from modarm_jax.cli.options import (
+    PresetChoices,
+    add_constraint_options,
+    add_ik_options,
+    constraints_from_args,
+    ik_config_from_args,
+)
 from modarm_jax.errors import ModarmError
 from modarm_jax.host import format_table
 from modarm_jax.objective import NMAX
@@ -25,6 +31,8 @@ SEARCH_FILES = ["design.json", "arm.urdf", "arm.xml", "result.json", "report.md"
 
 def format_evaluation(ev, tasks, d: int = 0) -> str:
     """A readable per-task table of one design's evaluation."""
+    from modarm_jax.design_search.result import physical_cells
+
     design = ev.designs[d]
     head = (
         f"design: {' -> '.join(design.names)}\n"
@@ -40,6 +48,8 @@ def format_evaluation(ev, tasks, d: int = 0) -> str:
             "dir err",
             "limits",
             "free",
+            "self-coll.",
+            "torque/effort",
             "q [deg]",
         )
     ]
@@ -57,12 +67,18 @@ def format_evaluation(ev, tasks, d: int = 0) -> str:
                 f"{ev.dir_err[d, t]:.4f}",
                 "ok" if ev.within_limits[d, t] else "out",
                 "ok" if ev.collision_free[d, t] else "hit",
+                *physical_cells(ev.self_collision_free, ev.torque_ratio, d, t),
                 " ".join(f"{x:+.0f}" for x in q),
             )
         )
     total = ev.total_score[d]
+    checks = (
+        "physical checks: no self-collision, torques within the efforts"
+        if ev.constraints == "physical"
+        else f"{ev.constraints} checks"
+    )
     tail = (
-        f"\nreached {int(ev.reached[d].sum())}/{len(tasks)} tasks; "
+        f"\nreached {int(ev.reached[d].sum())}/{len(tasks)} tasks ({checks}); "
         f"score sum_i F(C,T_i) = {total:.3f} (F = 10*reach - W_J*N_J - W_M*M)"
     )
     return head + format_table(rows) + tail
@@ -83,10 +99,23 @@ def evaluation_json(ev, design, tasks) -> dict:
                 "dir_err": float(ev.dir_err[0, t]),
                 "within_limits": bool(ev.within_limits[0, t]),
                 "collision_free": bool(ev.collision_free[0, t]),
+                **physical_json(ev, 0, t),
             }
             for t in range(len(tasks))
         ],
+        "constraints": ev.constraints,
     }
+
+
+def physical_json(ev, d: int, t: int) -> dict:
+    """self_collision_free, torque_ok and torque_ratio of design d on task t (those measured)."""
+    out: dict = {}
+    if ev.self_collision_free is not None:
+        out["self_collision_free"] = bool(ev.self_collision_free[d, t])
+    if ev.torque_ratio is not None:
+        r = float(ev.torque_ratio[d, t])
+        out |= {"torque_ok": r <= 1.0, "torque_ratio": r}
+    return out
 
 
 def cmd_check(args) -> int:
@@ -171,6 +200,7 @@ def _run_search(args, tasks, lib):
         top_k=args.top_k,
         max_modules=args.max_modules,
         progress=None if args.progress else False,
+        constraints=constraints_from_args(args),
         **(
             {"checkpoint": args.checkpoint, "train_preset": args.train_preset,
              "beam_width": args.beam_width, "refine": args.refine}
@@ -254,6 +284,7 @@ def _add_search_parser(sub) -> None:
     s = sub.add_parser("search", help="search the best design for a task file")
     s.add_argument("tasks", help="task JSON (see README)")
     s.add_argument("--method", choices=["ga", "exhaustive", "random", "ddqn"], default="ga")
+    add_constraint_options(s)
     s.add_argument("--budget", type=int, help="distinct designs to evaluate (default per method)")
     s.add_argument("--max-modules", type=int, help="longest design (default 15; exhaustive: "
                    "the longest bound that fits the budget)")  # fmt: skip

@@ -26,6 +26,20 @@ def add_ik_options(parser: argparse.ArgumentParser) -> None:
                         f"stage ({STAGE2_RESTARTS}; 0: no second stage)")  # fmt: skip
     parser.add_argument("--iterations", type=int, default=ITERATIONS,
                         help=f"DLS iterations per start in the first stage ({ITERATIONS})")  # fmt: skip
+    add_constraint_options(parser)
+
+
+def add_constraint_options(parser: argparse.ArgumentParser) -> None:
+    """--paper-checks: the paper's acceptance instead of the physical checks."""
+    parser.add_argument("--paper-checks", action="store_true",
+                        help="accept solutions as the paper does (tolerances, joint limits, "
+                        "obstacles, floor); default: also no self-collision and static joint "
+                        "torques within the efforts, holding each task's payload")  # fmt: skip
+
+
+def constraints_from_args(args: argparse.Namespace) -> str:
+    """ "paper" with --paper-checks, else "physical"."""
+    return "paper" if getattr(args, "paper_checks", False) else "physical"
 
 
 def ik_config_from_args(args: argparse.Namespace, workspace: bool = False):
@@ -40,9 +54,10 @@ def ik_config_from_args(args: argparse.Namespace, workspace: bool = False):
     base = WORKSPACE_IK if workspace else DEFAULT_IK
     # DEFAULT_IK's second stage runs as many iterations as the first (one program)
     its2 = base.stage2_iterations if workspace else iterations
+    on = constraints_from_args(args) == "physical"
     return dataclasses.replace(
         base, restarts=restarts, stage2_restarts=stage2, iterations=iterations,
-        stage2_iterations=its2,
+        stage2_iterations=its2, self_collision=on, torques=on,
     )  # fmt: skip
 
 

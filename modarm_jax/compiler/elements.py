@@ -81,3 +81,10 @@ def to_string(root: ET.Element) -> str:
     """Indented XML text of a tree, ending in a newline."""
     ET.indent(root, space="  ")
     return ET.tostring(root, encoding="unicode") + "\n"
+
+
+def torque_limit_attrs(effort: float) -> dict[str, str]:
+    """A hinge's MJCF torque limit from a URDF effort [N m] (none when it is not given)."""
+    if not np.isfinite(effort):
+        return {}
+    return {"actuatorfrcrange": f"{-effort:.17g} {effort:.17g}", "actuatorfrclimited": "true"}

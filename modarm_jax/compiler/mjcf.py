@@ -21,6 +21,7 @@ from modarm_jax.compiler.elements import (
     mujoco_root,
     pose_attrs,
     to_string,
+    torque_limit_attrs,
 )
 from modarm_jax.compiler.placement import (
     PlacedDesign,
@@ -62,6 +63,7 @@ def _add_frame_bodies(world: ET.Element, asm: PlacedDesign) -> dict[int, ET.Elem
             axis=fmt(pj.axis),
             range=f"{pj.lower:.17g} {pj.upper:.17g}",
             limited="true",
+            **torque_limit_attrs(pj.effort),
         )
         frame_body[k] = jb
         parent = jb

@@ -33,6 +33,7 @@ class PlacedJoint:
     axis: np.ndarray
     lower: float
     upper: float
+    effort: float = float("inf")  # torque limit [N m] (inf: not given)
 
 
 @dataclass
@@ -77,6 +78,7 @@ def assemble(design: Design) -> PlacedDesign:
                     axis=pj.axis,
                     lower=pj.lower,
                     upper=pj.upper,
+                    effort=pj.effort,
                 )
             )
             g += 1

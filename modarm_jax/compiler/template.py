@@ -24,6 +24,7 @@ from modarm_jax.compiler.elements import (
     mujoco_root,
     pose_attrs,
     to_string,
+    torque_limit_attrs,
 )
 from modarm_jax.compiler.placement import (
     PlacedDesign,
@@ -82,6 +83,7 @@ def _add_slot_bodies(
             ET.SubElement(
                 b, "joint", name=f"q{k:02d}", type="hinge", axis="0 0 1",
                 range=f"{pj.lower:.17g} {pj.upper:.17g}", limited="true",
+                **torque_limit_attrs(pj.effort),
             )  # fmt: skip
         else:
             ET.SubElement(b, "joint", name=f"q{k:02d}", type="hinge", axis="0 0 1", limited="false")
@@ -156,23 +158,26 @@ def _quat_to_mat(q: np.ndarray) -> np.ndarray:
     return R.reshape(3, 3)
 
 
-def _model_spheres(
-    model: mujoco.MjModel, num_spheres: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Covering spheres of the arm's geoms (obstacles skipped), padded to `num_spheres`:
-    (centre [P,3] in the body frame, radius [P], body = slot index [P])."""
-    spheres = []
+def _arm_geoms(model: mujoco.MjModel):
+    """(geom id, kind, body, module) of the arm's sphere, cylinder and box geoms (obstacles
+    skipped); module: the design position II of the geom's name `mII_...`."""
     for gid in range(model.ngeom):
-        if model.geom_bodyid[gid] == 0 and mujoco.mj_id2name(
-            model, mujoco.mjtObj.mjOBJ_GEOM, gid
-        ).startswith("obstacle"):
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, gid)
+        if model.geom_bodyid[gid] == 0 and name.startswith("obstacle"):
             continue
         kind = _GEOM_KIND.get(int(model.geom_type[gid]))
-        if kind is None:
-            continue
+        if kind is not None:
+            yield gid, kind, int(model.geom_bodyid[gid]), int(name[1:3])
+
+
+def _model_spheres(model: mujoco.MjModel, num_spheres: int) -> tuple[np.ndarray, ...]:
+    """Covering spheres of the arm's geoms, padded to `num_spheres`: (centre [P,3] in the body
+    frame, radius [P], body = slot index [P], module [P])."""
+    spheres = []
+    for gid, kind, body, module in _arm_geoms(model):
         Rg = _quat_to_mat(model.geom_quat[gid])
         for c, r in covering_spheres(kind, tuple(model.geom_size[gid])):
-            spheres.append((int(model.geom_bodyid[gid]), Rg @ c + model.geom_pos[gid], r))
+            spheres.append((body, Rg @ c + model.geom_pos[gid], r, module))
     if len(spheres) > num_spheres:
         raise DesignError(
             f"design needs {len(spheres)} collision spheres, more than num_spheres={num_spheres}"
@@ -180,9 +185,10 @@ def _model_spheres(
     sphere_pos = np.zeros((num_spheres, 3))
     sphere_radius = np.zeros(num_spheres)
     sphere_slot = np.zeros(num_spheres, dtype=np.int32)
-    for i, (b, c, r) in enumerate(spheres):
-        sphere_pos[i], sphere_radius[i], sphere_slot[i] = c, r, b
-    return sphere_pos, sphere_radius, sphere_slot
+    sphere_module = np.zeros(num_spheres, dtype=np.int32)
+    for i, (b, c, r, m) in enumerate(spheres):
+        sphere_pos[i], sphere_radius[i], sphere_slot[i], sphere_module[i] = c, r, b, m
+    return sphere_pos, sphere_radius, sphere_slot, sphere_module
 
 
 def chain_from_model(model: mujoco.MjModel, mass: float, num_spheres: int = NUM_SPHERES) -> Chain:
@@ -194,7 +200,10 @@ def chain_from_model(model: mujoco.MjModel, mass: float, num_spheres: int = NUM_
     lower = np.where(limited, model.jnt_range[:, 0], 0.0)
     upper = np.where(limited, model.jnt_range[:, 1], 0.0)
     sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tool")
-    sphere_pos, sphere_radius, sphere_slot = _model_spheres(model, num_spheres)
+    sphere_pos, sphere_radius, sphere_slot, sphere_module = _model_spheres(model, num_spheres)
+    lim = model.jnt_actfrclimited.astype(bool) & limited
+    slot_mass = model.body_mass[: S + 1].copy()  # world (0) then slot01..slotS
+    slot_mass[0] = 0.0  # the base's links stand on the world: they load no joint
     return Chain(
         rot=rot,
         pos=model.body_pos[body].copy(),
@@ -208,6 +217,10 @@ def chain_from_model(model: mujoco.MjModel, mass: float, num_spheres: int = NUM_
         sphere_slot=sphere_slot,
         mass=np.float64(mass),
         num_joints=np.int32(limited.sum()),
+        effort=np.where(lim, np.abs(model.jnt_actfrcrange[:, 1]), np.inf),
+        slot_mass=slot_mass,
+        slot_moment=slot_mass[:, None] * model.body_ipos[: S + 1],
+        sphere_module=sphere_module,
     )
 
 

@@ -1,7 +1,7 @@
 """Why a search's best design misses a task: the target lies in an obstacle, other searched
 designs reach it (a trade-off), or, from exact checks of the top designs without the obstacles
-and without the tool direction, blocked by obstacles, orientation, joint limits or out of
-reach."""
+and without the tool direction, blocked by obstacles, self-collision, joint torque, orientation,
+joint limits or out of reach."""
 
 from __future__ import annotations
 
@@ -118,6 +118,18 @@ def _classify(
         return TaskFailure(
             t, "blocked by obstacles",
             f"{' -> '.join(d)} reaches it without the obstacles, no design with them",
+        )  # fmt: skip
+    met = pe_ok & de_ok & e_free.within_limits[:, j] & e_free.collision_free[:, j]
+    if e_free.self_collision_free is not None and (met & ~e_free.self_collision_free[:, j]).any():
+        return TaskFailure(
+            t, "self-collision", "pose met within the joint limits only with the arm hitting itself"
+        )  # fmt: skip
+    if e_free.torque_ratio is not None and (met & (e_free.torque_ratio[:, j] > 1.0)).any():
+        ratio = float(e_free.torque_ratio[met, j].min())
+        return TaskFailure(
+            t, "joint torque",
+            f"pose met, but a joint needs {ratio:.2f}x its effort limit to hold the arm"
+            " and the payload",
         )  # fmt: skip
     if (pe_ok & de_ok & ~e_free.within_limits[:, j]).any():
         return TaskFailure(t, "joint limits", "pose met only outside the joint limits")

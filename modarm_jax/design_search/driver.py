@@ -27,7 +27,7 @@ from modarm_jax.design_search.scorer import Scorer, make_scorer, ranked
 from modarm_jax.design_search.space import count_designs
 from modarm_jax.errors import ModarmError
 from modarm_jax.host import check_int
-from modarm_jax.ik import IKConfig
+from modarm_jax.ik import IKConfig, with_constraints
 from modarm_jax.library import Library, load_library
 from modarm_jax.objective import NMAX, W_J, W_M
 from modarm_jax.reach import Evaluation, evaluate
@@ -67,6 +67,7 @@ def search(
     progress: bool | None = None,
     checkpoint: str | Path | None = None,
     train_preset: str = "bundled",
+    constraints: str | None = None,
 ) -> SearchResult:
     """Search the design that maximises sum_i F(C, T_i) over the tasks.
 
@@ -86,9 +87,14 @@ def search(
     longest design (2..15; None: 15). w_j [1/joint], w_m [1/kg]: cost weights. ik_config: the
     search-time IK; final_config: the two-stage IK of the final check. batch_sizes: design batch
     buckets of the scorer (each compiles once). progress: a tqdm bar on stderr (None: when the
-    budget is at least 500). Ctrl-C returns the best design so far (interrupted=True).
+    budget is at least 500). constraints: "physical" (the default configs': no self-collision,
+    static joint torques with the tasks' payloads within the efforts) or "paper" (the paper's
+    acceptance, for its Table 5 protocol); None: as ik_config and final_config say. Ctrl-C
+    returns the best design so far (interrupted=True).
     """
     t0 = time.perf_counter()
+    ik_config = with_constraints(ik_config, constraints)
+    final_config = with_constraints(final_config, constraints)
     notes: list[str] = []
     a = _checked_args(
         tasks, library, method, budget, top_k, max_modules, batch_sizes, q_fn, checkpoint,
@@ -329,6 +335,11 @@ def _result(
         dir_err=ev.dir_err[b].copy(),
         within_limits=ev.within_limits[b].copy(),
         collision_free=ev.collision_free[b].copy(),
+        constraints=ev.constraints,
+        self_collision_free=None
+        if ev.self_collision_free is None
+        else ev.self_collision_free[b].copy(),
+        torque_ratio=None if ev.torque_ratio is None else ev.torque_ratio[b].copy(),
         target_pos=np.asarray(tasks.position, dtype=np.float64),
         target_dir=np.asarray(tasks.direction, dtype=np.float64),
         eps_p=np.asarray(tasks.eps_p).astype(np.float64),

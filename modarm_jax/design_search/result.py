@@ -79,6 +79,9 @@ class SearchResult:
     notes: tuple[str, ...] = ()
     train_time: float = 0.0  # [s] ddqn: training the Q-network on the spot (not in wall_time)
     checkpoint: str | None = None  # ddqn: the run folder the Q-network came from
+    constraints: str = "physical"  # "physical" or "paper" (see evaluate)
+    self_collision_free: np.ndarray | None = None  # [T] (None: not checked, paper constraints)
+    torque_ratio: np.ndarray | None = None  # [T] largest |static torque| / effort (None: idem)
 
     @property
     def feasible(self) -> bool:
@@ -91,6 +94,16 @@ class SearchResult:
 
     def __str__(self) -> str:
         return _format_result(self)
+
+    def _physical(self, t: int) -> dict:
+        """Task t's self_collision_free, torque_ok and torque_ratio (those measured)."""
+        out: dict = {}
+        if self.self_collision_free is not None:
+            out["self_collision_free"] = bool(self.self_collision_free[t])
+        if self.torque_ratio is not None:
+            r = float(self.torque_ratio[t])
+            out |= {"torque_ok": r <= 1.0, "torque_ratio": r}
+        return out
 
     def to_json(self) -> dict:
         fail = {f.task: f for f in self.failures}
@@ -110,6 +123,7 @@ class SearchResult:
             "budget": self.budget,
             "max_modules": self.max_modules,
             "seed": self.seed,
+            "constraints": self.constraints,
             "tasks": [
                 {
                     "position": self.target_pos[t].tolist(),
@@ -122,6 +136,7 @@ class SearchResult:
                     "dir_err": float(self.dir_err[t]),
                     "within_limits": bool(self.within_limits[t]),
                     "collision_free": bool(self.collision_free[t]),
+                    **self._physical(t),
                     "failure": None
                     if t not in fail
                     else {"reason": fail[t].reason, "detail": fail[t].detail},
@@ -136,6 +151,13 @@ class SearchResult:
 # ------------------------------------------------------------------------------ formatting
 
 
+def physical_cells(self_free, torque_ratio, *idx) -> tuple[str, str]:
+    """The self-collision and torque/effort cells of a result row ("-": not checked)."""
+    cell_self = "-" if self_free is None else ("free" if self_free[idx] else "HIT")
+    cell_torque = "-" if torque_ratio is None else f"{float(torque_ratio[idx]):.2f}"
+    return cell_self, cell_torque
+
+
 def _task_rows(r: SearchResult) -> list[tuple]:
     fail = {f.task: f for f in r.failures}
     rows = [
@@ -146,6 +168,8 @@ def _task_rows(r: SearchResult) -> list[tuple]:
             "reached",
             "pos err [mm]",
             "dir err",
+            "self-coll.",
+            "torque/effort",
             "q [deg]",
             "reason",
         )
@@ -159,6 +183,7 @@ def _task_rows(r: SearchResult) -> list[tuple]:
                 "yes" if r.reached[t] else "NO",
                 f"{1000 * r.pos_err[t]:.1f}",
                 f"{r.dir_err[t]:.4f}",
+                *physical_cells(r.self_collision_free, r.torque_ratio, t),
                 " ".join(f"{x:+.0f}" for x in np.degrees(r.q[t])),
                 f"{fail[t].reason}: {fail[t].detail}" if t in fail else "",
             )
@@ -223,7 +248,12 @@ def report_markdown(r: SearchResult, how: str = "") -> str:
         "IK (`reach_batch`), the best "
         f"{len(r.runners_up) + 1} re-checked by the two-stage `evaluate` (reported numbers).",
         f"- objective: max sum_i F(C, T_i), F = {REACH_REWARD:g} * reach - {W_J:g} * N_J - {W_M:g} * M [kg] "
-        "(reach: position within eps_p, 1 - n.n_ee within eps_n, joint limits, no collision).",
+        "(reach: position within eps_p, 1 - n.n_ee within eps_n, joint limits, no collision"
+        + (
+            "; no self-collision, static joint torques within the efforts)."
+            if r.constraints == "physical"
+            else "; the paper's acceptance)."
+        ),
         "- q is in the joint order of `arm.urdf` / `arm.xml` (chain order).",
     ]
     lines += [f"- {n}" for n in r.notes]

@@ -47,6 +47,7 @@ class Scorer:
     pos: jax.Array
     dirs: jax.Array
     boxes: Boxes
+    payload: jax.Array  # [T] [kg]
     params: IKParams
     config: IKConfig
     key: jax.Array
@@ -129,6 +130,7 @@ def make_scorer(
         pos=to_device(tasks.position, np.float32),
         dirs=to_device(tasks.direction, np.float32),
         boxes=_task_boxes(tasks),
+        payload=to_device(tasks.payload, np.float32),
         params=IKParams(eps_p=float(eps_p.min()), eps_n=float(eps_n.min())),
         config=config,
         key=key,
@@ -196,13 +198,14 @@ def _reach_batch(sc: Scorer, modules: np.ndarray, key) -> DesignScores:
     program_cache (a later process loads the compiled program)."""
     config, num_slots = sc.config, sc.num_slots
 
-    def run(tables, modules, pos, dirs, boxes, key, params, w_j, w_m):
+    def run(tables, modules, pos, dirs, boxes, key, params, w_j, w_m, payload):
         return reach_batch(
-            tables, modules, pos, dirs, boxes, key,
-            config=config, params=params, w_j=w_j, w_m=w_m, num_slots=num_slots,
+            tables, modules, pos, dirs, boxes, key, config=config, params=params, w_j=w_j,
+            w_m=w_m, num_slots=num_slots, payload=payload,
         )  # fmt: skip
 
-    args = (sc.tables, modules, sc.pos, sc.dirs, sc.boxes, key, sc.params, sc.w_j, sc.w_m)
+    args = (sc.tables, modules, sc.pos, sc.dirs, sc.boxes, key, sc.params, sc.w_j, sc.w_m,
+            sc.payload)  # fmt: skip
     return program_cache.call("reach_batch", run, args, static=(config, num_slots))
 
 

@@ -8,7 +8,14 @@ from modarm_jax.ik.collision import (
     lanes_floor_free,
     lanes_sphere_centres,
 )
-from modarm_jax.ik.config import Boxes, IKConfig, IKParams, IKResult
+from modarm_jax.ik.config import (
+    CONSTRAINTS,
+    Boxes,
+    IKConfig,
+    IKParams,
+    IKResult,
+    with_constraints,
+)
 from modarm_jax.ik.driver import (
     merge_stage2,
     solve,
@@ -18,6 +25,12 @@ from modarm_jax.ik.driver import (
     stage2_improves,
 )
 from modarm_jax.ik.fastmath import SINCOS_MAX_ERR, fused_outputs, recip, rsqrt, sincos, wrap_angle
+from modarm_jax.ik.feasibility import (
+    GRAVITY,
+    lanes_holding_torques,
+    lanes_self_free,
+    lanes_torque_ratio,
+)
 from modarm_jax.ik.kernel import SoAChain, SoATargets, as_f32_chain, dls_step, pack_chain, soa_chain
 
 __all__ = [
@@ -31,6 +44,12 @@ __all__ = [
     "IKParams",
     "Boxes",
     "IKResult",
+    "CONSTRAINTS",
+    "with_constraints",
+    "GRAVITY",
+    "lanes_self_free",
+    "lanes_holding_torques",
+    "lanes_torque_ratio",
     "solve",
     "solve_on_host",
     "solve_two_stage",

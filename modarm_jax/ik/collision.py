@@ -110,11 +110,11 @@ def lane_collision_free(
 
 def lanes_sphere_centres(chain: Chain, P: jax.Array, q_lanes: jax.Array) -> jax.Array:
     """Collision sphere centres [C, B, P, 3] [m] for joint values q_lanes [C, B, S] of the
-    packed chain P (shared, or one per target b): the frames of _lanes_frames, then one gather
+    packed chain P (shared, or one per target b): the frames of lanes_frames, then one gather
     per sphere (the readable vmapped kinematics made ~90 kernels of per-slot slices and 3x3
     dots, each costing compile time)."""
     C, B, S = q_lanes.shape
-    Fr = jnp.moveaxis(_lanes_frames(P, q_lanes), (0, 1), (2, 3))  # [C, B, S+1, 12]
+    Fr = jnp.moveaxis(lanes_frames(P, q_lanes), (0, 1), (2, 3))  # [C, B, S+1, 12]
     slot = jnp.broadcast_to(chain.sphere_slot, (B, chain.sphere_slot.shape[-1]))
     G = jnp.take_along_axis(Fr, slot[None, :, :, None], axis=2)  # [C, B, P, 12]
     sp = jnp.broadcast_to(chain.sphere_pos, (B, *chain.sphere_pos.shape[-2:]))[None]
@@ -133,7 +133,7 @@ def lanes_floor_free(chain: Chain, P: jax.Array, q_lanes: jax.Array) -> jax.Arra
     joint values q_lanes [C, B, S] of one shared chain (sphere arrays [P]). Lanes stay the last
     axis and each sphere's frame is one row gather, ~3x faster on CPU than the per-lane
     centres of lanes_sphere_centres."""
-    Fr = _lanes_frames(P, q_lanes)  # [S+1, 12, C, B]
+    Fr = lanes_frames(P, q_lanes)  # [S+1, 12, C, B]
     G = Fr[chain.sphere_slot]  # [P, 12, C, B]
     sp = chain.sphere_pos[:, :, None, None]
     z = G[:, 2] * sp[:, 0] + G[:, 5] * sp[:, 1] + G[:, 8] * sp[:, 2] + G[:, 11]  # [P, C, B]
@@ -141,7 +141,7 @@ def lanes_floor_free(chain: Chain, P: jax.Array, q_lanes: jax.Array) -> jax.Arra
     return ~jnp.any(moving & (z < 0.0), axis=0)
 
 
-def _lanes_frames(P: jax.Array, q_lanes: jax.Array) -> jax.Array:
+def lanes_frames(P: jax.Array, q_lanes: jax.Array) -> jax.Array:
     """The frames F_0 (identity) .. F_S [S+1, 12, C, B] (rotation columns, then position) of
     all lanes at q_lanes [C, B, S] of the packed chain P: a scan over the slots (one small
     kernel per slot step; inactive slots at q = 0, as kinematics.frames)."""

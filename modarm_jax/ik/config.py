@@ -7,8 +7,9 @@ import dataclasses
 import jax
 
 from modarm_jax import struct
+from modarm_jax.errors import ModarmError
 
-__all__ = ["IKConfig", "IKParams", "Boxes", "IKResult"]
+__all__ = ["IKConfig", "IKParams", "Boxes", "IKResult", "CONSTRAINTS", "with_constraints"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -23,6 +24,10 @@ class IKConfig:
     per target, only the this many restarts with the smallest task error inside the limits
     get the (costly) collision check; a target is reported unreached when all of them collide
     even if a worse restart was free. 0 (or >= restarts) checks every restart.
+    self_collision: a solution must not self-collide (ik.feasibility: spheres of modules two or
+    more positions apart, IKParams.self_margin). torques: the static torque of every joint,
+    holding the arm and the payload still, must be within its effort limit. Both are checked on
+    the collision candidates; False for both is the paper's acceptance (PAPER_CHECKS).
     """
 
     iterations: int = 96
@@ -33,11 +38,28 @@ class IKConfig:
     stage2_min_batch: int = 256
     floor: bool = True
     collision_candidates: int = 2
+    self_collision: bool = True
+    torques: bool = True
 
     @property
     def has_stage2(self) -> bool:
         """Whether the failures of the first stage get a second one."""
         return self.stage2_restarts > 0 and self.stage2_iterations > 0
+
+
+CONSTRAINTS = ("physical", "paper")  # what a solution must satisfy beyond the tolerances
+
+
+def with_constraints(config: IKConfig, constraints: str | None) -> IKConfig:
+    """config with the acceptance `constraints`: "physical" (no self-collision, static joint
+    torques within the efforts: the default) or "paper" (the paper's acceptance: tolerances,
+    joint limits, obstacles and floor only); None keeps config as it is."""
+    if constraints is None:
+        return config
+    if constraints not in CONSTRAINTS:
+        raise ModarmError(f"constraints: expected one of {CONSTRAINTS}, got {constraints!r}")
+    on = constraints == "physical"
+    return dataclasses.replace(config, self_collision=on, torques=on)
 
 
 @struct.dataclass
@@ -49,7 +71,8 @@ class IKParams:
     null space [1/iteration], scaled by clip((active joints - 6) / 6, 0, 1); dir_weight: weight
     of the direction rows relative to metres [m]; max_err: the task error's norm is clamped to
     this per iteration (trust region) [m]; keep_p [m], keep_n: at a re-seed check, lanes within
-    these errors and inside the limits keep converging instead of restarting.
+    these errors and inside the limits keep converging instead of restarting. self_margin [m]:
+    spheres of a checked pair closer than r_a + r_b + self_margin self-collide.
     """
 
     damping: float | jax.Array = 2e-3
@@ -61,6 +84,7 @@ class IKParams:
     max_err: float | jax.Array = 0.4
     keep_p: float | jax.Array = 0.2
     keep_n: float | jax.Array = 0.2
+    self_margin: float | jax.Array = 0.0
 
 
 @struct.dataclass
@@ -75,11 +99,15 @@ class Boxes:
 @struct.dataclass
 class IKResult:
     """Best solution per target: q [B,S] [rad], pos_err [B] [m], dir_err [B] (1 - n.n_ee),
-    within_limits, collision_free, reached [B] bool (all criteria met)."""
+    within_limits, collision_free (obstacles and floor), self_collision_free [B] bool,
+    torque_ratio [B] (largest |static torque| / effort over the joints; <= 1 is within the
+    limits), reached [B] bool (every criterion the config checks met)."""
 
     q: jax.Array
     pos_err: jax.Array
     dir_err: jax.Array
     within_limits: jax.Array
     collision_free: jax.Array
+    self_collision_free: jax.Array
+    torque_ratio: jax.Array
     reached: jax.Array

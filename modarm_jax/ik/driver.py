@@ -26,6 +26,7 @@ from modarm_jax.ik.collision import (
 )
 from modarm_jax.ik.config import Boxes, IKConfig, IKParams, IKResult
 from modarm_jax.ik.fastmath import fused_outputs
+from modarm_jax.ik.feasibility import lanes_self_free, lanes_torque_ratio
 from modarm_jax.ik.kernel import (
     as_f32_chain,
     dls_step,
@@ -57,6 +58,7 @@ def solve(
     boxes: Boxes | None = None,
     config: IKConfig = IKConfig(),  # noqa: B008 (frozen, hashable)
     params: IKParams = IKParams(),  # noqa: B008
+    payload=0.0,
 ) -> IKResult:
     """Solve B position + tool-direction targets by batched DLS with restarts (jittable).
 
@@ -65,13 +67,14 @@ def solve(
     or one key per target ([B] typed keys or [B,2] raw): then target b gets exactly the starts a
     one-target solve with key b would get, so batching envs does not change their answers.
     boxes: None, shared Boxes [K], or per-target Boxes [B,K]; or a Grid (shared [nx,ny,nz] or
-    per-target [B,nx,ny,nz]). Returns the best restart per target.
+    per-target [B,nx,ny,nz]). payload [kg] (scalar or [B]): held at the tool point in the static
+    torque check. Returns the best restart per target.
     """
-    return _solve(chain, target_pos, target_dir, key, boxes, config, params)
+    return _solve(chain, target_pos, target_dir, key, boxes, config, params, payload)
 
 
 @functools.partial(jax.jit, static_argnums=5)
-def _solve(chain, target_pos, target_dir, key, boxes, config: IKConfig, params) -> IKResult:
+def _solve(chain, target_pos, target_dir, key, boxes, config: IKConfig, params, payload):
     """solve's jitted body, every argument positional: jit keys its cache on how arguments are
     passed, so calls with and without keywords (or defaults) share this one program."""
     chain, boxes, target_pos, target_dir = _solver_inputs(chain, boxes, target_pos, target_dir)
@@ -87,10 +90,25 @@ def _solve(chain, target_pos, target_dir, key, boxes, config: IKConfig, params) 
     err = jnp.maximum(pos_err / params.eps_p, dir_err / params.eps_n)
     lanes = (q_lanes, pos_err, dir_err, within, err)
     C = config.collision_candidates
-    if (boxes is not None or config.floor) and 0 < C < R:
+    checks = boxes is not None or config.floor or config.self_collision or config.torques
+    if checks and 0 < C < R:
         lanes = _collision_candidates(lanes, C, params)
-    free = _lanes_free(chain, P, lanes[0], boxes, config.floor)
-    return _best_restart(*lanes, free, params)
+    feasible = _lanes_feasible(chain, P, lanes[0], boxes, config, params, payload)
+    return _best_restart(*lanes, *feasible, params)
+
+
+def _lanes_feasible(chain, P, q_lanes, boxes, config: IKConfig, params: IKParams, payload):
+    """(collision_free, self_collision_free, torque_ratio) [R, B] of the lanes q_lanes; the
+    checks the config leaves out pass (True, True, 0)."""
+    R, B = q_lanes.shape[:2]
+    free = _lanes_free(chain, P, q_lanes, boxes, config.floor)
+    self_free = jnp.ones((R, B), bool)
+    if config.self_collision:
+        self_free = lanes_self_free(chain, P, q_lanes, params.self_margin)
+    ratio = jnp.zeros((R, B), jnp.float32)
+    if config.torques:
+        ratio = lanes_torque_ratio(chain, P, q_lanes, payload)
+    return free, self_free, ratio
 
 
 def solve_on_host(
@@ -101,15 +119,17 @@ def solve_on_host(
     boxes: Boxes | None = None,
     config: IKConfig = IKConfig(),  # noqa: B008
     params: IKParams = IKParams(),  # noqa: B008
+    payload=0.0,
 ) -> IKResult:
     """`solve` for host code, with numpy results: through program_cache, so that a later
     process with the same shapes loads the compiled program instead of tracing, lowering and
     compiling it again."""
 
-    def run(chain, target_pos, target_dir, key, boxes, params):
-        return solve(chain, target_pos, target_dir, key, boxes, config, params)
+    def run(chain, target_pos, target_dir, key, boxes, params, payload):
+        return solve(chain, target_pos, target_dir, key, boxes, config, params, payload)
 
-    args = (chain, target_pos, target_dir, key, boxes, params)
+    payload = np.asarray(payload, np.float32)
+    args = (chain, target_pos, target_dir, key, boxes, params, payload)
     return jax.device_get(program_cache.call("ik_solve", run, args, static=config))
 
 
@@ -233,11 +253,15 @@ def _lanes_free(
     return jax.lax.cond(jnp.any(boxes.mask), checked, floor_only, boxes)
 
 
-def _best_restart(q_lanes, pos_err, dir_err, within, err, free, params: IKParams) -> IKResult:
+def _best_restart(
+    q_lanes, pos_err, dir_err, within, err, free, self_free, ratio, params: IKParams
+) -> IKResult:
     """The best restart per target: a valid one if any, else the smallest error, preferring
-    lanes inside the limits and collision-free."""
-    ok = (pos_err <= params.eps_p) & (dir_err <= params.eps_n) & within & free
-    score = jnp.where(ok, -1.0, err + jnp.where(within & free, 0.0, 1e6))
+    lanes inside the limits and feasible (collision-free, no self-collision, torques within the
+    efforts)."""
+    feasible = free & self_free & (ratio <= 1.0)
+    ok = (pos_err <= params.eps_p) & (dir_err <= params.eps_n) & within & feasible
+    score = jnp.where(ok, -1.0, err + jnp.where(within & feasible, 0.0, 1e6))
     best = jnp.argmin(score, axis=0)  # [B]
 
     def pick(x):
@@ -249,6 +273,8 @@ def _best_restart(q_lanes, pos_err, dir_err, within, err, free, params: IKParams
         dir_err=pick(dir_err),
         within_limits=pick(within),
         collision_free=pick(free),
+        self_collision_free=pick(self_free),
+        torque_ratio=pick(ratio),
         reached=pick(ok),
     )
 
@@ -273,18 +299,19 @@ def solve_two_stage(
     boxes: Boxes | None = None,
     config: IKConfig = IKConfig(),  # noqa: B008
     params: IKParams = IKParams(),  # noqa: B008
+    payload=0.0,
 ) -> IKResult:
     """`solve`, then re-solve the failed targets with config.stage2_restarts starts (host-side;
     none when stage2_restarts or stage2_iterations is 0; see solve_failures). Returns
     numpy-backed arrays."""
     k1, k2 = program_cache.split(key)
-    res = solve_on_host(chain, target_pos, target_dir, k1, boxes, config, params)
+    res = solve_on_host(chain, target_pos, target_dir, k1, boxes, config, params, payload)
     fail = np.flatnonzero(~np.asarray(res.reached))
     if fail.size == 0 or not config.has_stage2:
         return res
 
     def inputs(idx):
-        return _lanes_inputs(chain, target_pos, target_dir, boxes, fail[idx])
+        return _lanes_inputs(chain, target_pos, target_dir, boxes, payload, fail[idx])
 
     res2 = solve_failures(inputs, fail.size, k2, config, params, int(np.shape(target_pos)[0]))
     return merge_stage2(res, fail, res2, params)
@@ -303,45 +330,49 @@ def merge_stage2(res: IKResult, fail: np.ndarray, res2: IKResult, params: IKPara
     return jax.tree.map(merge, res, res2)
 
 
-def _lanes_inputs(chain, target_pos, target_dir, boxes, idx):
-    """The chain (per target or shared), targets and boxes of the lanes idx."""
+def _lanes_inputs(chain, target_pos, target_dir, boxes, payload, idx):
+    """The chain (per target or shared), targets, boxes and payload of the lanes idx."""
     ch = tree_take(chain, idx) if np.ndim(chain.lower) == 2 else chain
     bx = None
     if boxes is not None:
         bx = tree_take(boxes, idx) if np.ndim(boxes.mask) == 2 else boxes
-    return ch, np.asarray(target_pos)[idx], np.asarray(target_dir)[idx], bx
+    pay = np.asarray(payload, np.float32)
+    pay = pay if pay.ndim == 0 else pay[idx]
+    return ch, np.asarray(target_pos)[idx], np.asarray(target_dir)[idx], bx, pay
 
 
 def solve_failures(inputs, n: int, key, config: IKConfig, params: IKParams, max_batch: int):
-    """The second stage for n failed targets, whose (chain, target_pos, target_dir, boxes) for
-    indices idx into 0..n-1 come from inputs(idx); returns an IKResult of n numpy rows.
+    """The second stage for n failed targets, whose (chain, target_pos, target_dir, boxes,
+    payload) for indices idx into 0..n-1 come from inputs(idx); returns an IKResult of n numpy
+    rows.
 
     When stage2_iterations equals iterations and stage2_restarts is a multiple of restarts, it
     runs on the first stage's program: each target becomes stage2_restarts / restarts lanes
     (per target the first reached lane, else the smallest error, preferring lanes inside the
-    limits and collision-free, as `solve` picks among restarts), in batches of a power of two
+    limits and feasible, as `solve` picks among restarts), in batches of a power of two
     of at least stage2_min_batch and at most max_batch (call c: fold_in(key, c)), so a small
     call compiles one program, not two. Otherwise one batch of n padded to a power of two (at
     least stage2_min_batch) runs stage2_restarts x stage2_iterations."""
     pow2 = lambda m: max(config.stage2_min_batch, 1 << int(np.ceil(np.log2(max(m, 1)))))  # noqa: E731
     if config.stage2_iterations != config.iterations or config.stage2_restarts % config.restarts:
         m = pow2(n)
-        ch, tp, td, bx = inputs(np.concatenate([np.arange(n), np.zeros(m - n, np.int64)]))
+        ch, tp, td, bx, pay = inputs(np.concatenate([np.arange(n), np.zeros(m - n, np.int64)]))
         cfg2 = dataclasses.replace(
             config, restarts=config.stage2_restarts, iterations=config.stage2_iterations
         )
-        return tree_take(solve_on_host(ch, tp, td, key, bx, cfg2, params), slice(0, n))
+        return tree_take(solve_on_host(ch, tp, td, key, bx, cfg2, params, pay), slice(0, n))
     k = config.stage2_restarts // config.restarts
     lanes = np.repeat(np.arange(n), k)
     B = min(max_batch, pow2(lanes.size))
     parts = []
     for c, s in enumerate(range(0, lanes.size, B)):
         idx = lanes[s : s + B]
-        ch, tp, td, bx = inputs(np.concatenate([idx, np.full(B - idx.size, idx[0])]))
-        r = solve_on_host(ch, tp, td, program_cache.fold_in(key, c), bx, config, params)
+        ch, tp, td, bx, pay = inputs(np.concatenate([idx, np.full(B - idx.size, idx[0])]))
+        r = solve_on_host(ch, tp, td, program_cache.fold_in(key, c), bx, config, params, pay)
         parts.append(tree_take(r, slice(0, idx.size)))
     res = jax.tree.map(lambda *xs: np.concatenate(xs).reshape(n, k, *xs[0].shape[1:]), *parts)
     err = np.maximum(res.pos_err / params.eps_p, res.dir_err / params.eps_n)
-    penalty = np.where(res.within_limits & res.collision_free, 0.0, 1e6)
+    feasible = res.collision_free & res.self_collision_free & (res.torque_ratio <= 1.0)
+    penalty = np.where(res.within_limits & feasible, 0.0, 1e6)
     best = np.argmin(np.where(res.reached, -1.0, err + penalty), axis=1)
     return jax.tree.map(lambda x: x[np.arange(n), best], res)

@@ -16,7 +16,12 @@ from modarm_jax.kinematics.chain import (
     trim_spheres,
 )
 from modarm_jax.kinematics.forward import fk, frames, jacobian, rot_z, sphere_centres
-from modarm_jax.kinematics.geometry import covering_spheres, homogeneous, mjcf_size, rpy_from_matrix
+from modarm_jax.kinematics.geometry import (
+    covering_spheres,
+    homogeneous,
+    mjcf_size,
+    rpy_from_matrix,
+)
 from modarm_jax.kinematics.tables import (
     ModuleTables,
     assemble_chain,

@@ -57,8 +57,12 @@ class Chain:
     lower, upper [..., S] [rad]: joint limits; active [..., S] bool: slot holds a joint.
     tool_rot [..., 3, 3], tool_pos [..., 3] [m]: F_S -> tool frame.
     sphere_pos [..., P, 3] [m] in frame F_{sphere_slot}; sphere_radius [..., P] [m] (0 = pad);
-    sphere_slot [..., P] int32 in 0..S.
+    sphere_slot [..., P] int32 in 0..S; sphere_module [..., P] int32: the module (position in
+    the design) whose geometry the sphere covers (the self-collision check's pair rule).
     mass [...] [kg]; num_joints [...] int32.
+    effort [..., S] [N m]: torque limit of each joint (inf: none given, or no joint).
+    slot_mass [..., S+1] [kg], slot_moment [..., S+1, 3] [kg m]: the mass rigidly attached to
+    frame F_k and its first moment (mass x centre of mass) in F_k (the static torque check).
     """
 
     rot: jax.Array
@@ -73,6 +77,10 @@ class Chain:
     sphere_slot: jax.Array
     mass: jax.Array
     num_joints: jax.Array
+    sphere_module: jax.Array
+    effort: jax.Array
+    slot_mass: jax.Array
+    slot_moment: jax.Array
 
     @property
     def num_slots(self) -> int:
@@ -166,6 +174,10 @@ def chain_from_spec(
         sphere_slot=sphere_slot,
         mass=np.float64(spec.mass),
         num_joints=np.int32(n),
+        sphere_module=sphere_slot.copy(),  # no modules: each frame's spheres are one part
+        effort=np.full(num_slots, np.inf),
+        slot_mass=np.zeros(num_slots + 1),
+        slot_moment=np.zeros((num_slots + 1, 3)),
     )
 
 
@@ -181,6 +193,7 @@ def trim_spheres(chains: Sequence[Chain]) -> list[Chain]:
             sphere_pos=np.asarray(c.sphere_pos)[..., :P, :],
             sphere_radius=np.asarray(c.sphere_radius)[..., :P],
             sphere_slot=np.asarray(c.sphere_slot)[..., :P],
+            sphere_module=np.asarray(c.sphere_module)[..., :P],
         )
         for c in chains
     ]

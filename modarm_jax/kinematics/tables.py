@@ -34,6 +34,8 @@ class ModuleTables:
     last joint slot -> output (or tool) frame. sphere_pos [M,P,3] [m] in the frame of segment
     sphere_seg [M,P] (0 = input frame, s = after joint s), sphere_radius [M,P] [m] (0 = pad).
     mass [M] [kg], num_joints [M], is_base [M], is_end_effector [M].
+    effort [M,J] [N m] (inf: none given); seg_mass [M,J+1] [kg] and seg_moment [M,J+1,3]
+    [kg m]: each segment's mass and first moment in its (normalised) frame.
     """
 
     X_rot: jax.Array
@@ -50,6 +52,9 @@ class ModuleTables:
     num_joints: jax.Array
     is_base: jax.Array
     is_end_effector: jax.Array
+    effort: jax.Array
+    seg_mass: jax.Array
+    seg_moment: jax.Array
     joints_per_module: int = struct.field(pytree_node=False, default=1)
 
     @property
@@ -68,6 +73,9 @@ def module_tables(library: Library, dtype=np.float32) -> ModuleTables:
     upper = np.zeros((M, J))
     out_rot = np.tile(np.eye(3), (M, 1, 1))
     out_pos = np.zeros((M, 3))
+    effort = np.full((M, J), np.inf)
+    seg_mass = np.zeros((M, J + 1))
+    seg_moment = np.zeros((M, J + 1, 3))
     spheres: list[list[tuple[int, np.ndarray, float]]] = []
     for i, m in enumerate(mods):
         align = [np.eye(3)]  # rotation original segment frame -> normalised frame
@@ -77,12 +85,15 @@ def module_tables(library: Library, dtype=np.float32) -> ModuleTables:
             X_rot[i, j] = align[-1].T @ T[:3, :3] @ R_a
             X_pos[i, j] = align[-1].T @ T[:3, 3]
             active[i, j] = True
-            lower[i, j], upper[i, j] = pj.lower, pj.upper
+            lower[i, j], upper[i, j], effort[i, j] = pj.lower, pj.upper, pj.effort
             align.append(R_a)
         out_rot[i] = align[-1].T @ m.T_seg_out[:3, :3]
         out_pos[i] = align[-1].T @ m.T_seg_out[:3, 3]
         sph = []
         for lk in m.links:
+            com = lk.T_seg_link[:3, :3] @ lk.com + lk.T_seg_link[:3, 3]
+            seg_mass[i, lk.segment] += lk.mass
+            seg_moment[i, lk.segment] += lk.mass * (align[lk.segment].T @ com)
             for g in lk.geoms:
                 Rg, pg = g.T_seg_geom[:3, :3], g.T_seg_geom[:3, 3]
                 for c, r in covering_spheres(g.kind, mjcf_size(g.kind, g.size)):
@@ -111,6 +122,9 @@ def module_tables(library: Library, dtype=np.float32) -> ModuleTables:
         num_joints=to_device([m.num_joints for m in mods], jnp.int32),
         is_base=to_device([m.kind == "base" for m in mods]),
         is_end_effector=to_device([m.end_effector for m in mods]),
+        effort=to_device(effort, f),
+        seg_mass=to_device(seg_mass, f),
+        seg_moment=to_device(seg_moment, f),
         joints_per_module=J,
     )
 
@@ -159,6 +173,14 @@ def assemble_chain(tables: ModuleTables, modules: jax.Array) -> Chain:
     radius = jnp.where(valid[:, None], tables.sphere_radius[idx], 0.0)
     n_j = jnp.sum(active).astype(jnp.int32)
     mass = jnp.sum(jnp.where(valid, tables.mass[idx], 0.0))
+    # segment masses: segment 0 (the input frame) composed with prev_out, as the spheres
+    m_seg = jnp.where(valid[:, None], tables.seg_mass[idx], 0.0)  # [N,J+1]
+    moment = tables.seg_moment[idx]  # [N,J+1,3]
+    moment0 = jnp.einsum("nij,nj->ni", prev_rot, moment[:, 0]) + m_seg[:, :1] * prev_pos
+    moment = jnp.where(valid[:, None, None], moment.at[:, 0].set(moment0), 0.0)
+    seg_frame = (jnp.arange(N, dtype=jnp.int32)[:, None] * J + jnp.arange(J + 1)).reshape(-1)
+    slot_mass = jax.ops.segment_sum(m_seg.reshape(-1), seg_frame, N * J + 1)
+    slot_moment = jax.ops.segment_sum(moment.reshape(-1, 3), seg_frame, N * J + 1)
     return Chain(
         rot=X_rot.reshape(N * J, 3, 3),
         pos=X_pos.reshape(N * J, 3),
@@ -172,6 +194,12 @@ def assemble_chain(tables: ModuleTables, modules: jax.Array) -> Chain:
         sphere_slot=frame.reshape(-1),
         mass=mass,
         num_joints=n_j,
+        effort=jnp.where(active, tables.effort[idx], jnp.inf).reshape(N * J),
+        slot_mass=slot_mass.at[0].set(0.0),  # the base's links stand on the world
+        slot_moment=slot_moment.at[0].set(0.0),
+        sphere_module=jnp.broadcast_to(jnp.arange(N, dtype=jnp.int32)[:, None], seg.shape).reshape(
+            -1
+        ),
     )
 
 
@@ -224,6 +252,11 @@ def compact_chain(chain: Chain, num_slots: int) -> Chain:
     f = chain.sphere_slot
     _, sphere_pos = jax.vmap(lambda b, c, x: relative(b, c, eye, x))(before[f], f, chain.sphere_pos)
     take = jnp.maximum(a - 1, 0)
+    # each slot's mass moves to the last active slot at or before it (moment: R s + m p)
+    k0 = jnp.arange(S0 + 1)
+    R_rel, p_rel = jax.vmap(lambda b, c: relative(b, c, eye, zero))(before, k0)
+    moment = jnp.einsum("kij,kj->ki", R_rel, chain.slot_moment) + chain.slot_mass[:, None] * p_rel
+    into = jnp.minimum(n_before, S)
     return chain.replace(
         rot=rot,
         pos=pos,
@@ -234,4 +267,7 @@ def compact_chain(chain: Chain, num_slots: int) -> Chain:
         tool_pos=tool_pos,
         sphere_pos=sphere_pos,
         sphere_slot=jnp.minimum(n_before[f], S).astype(chain.sphere_slot.dtype),
+        effort=jnp.where(valid, chain.effort[take], jnp.inf),
+        slot_mass=jax.ops.segment_sum(chain.slot_mass, into, S + 1),
+        slot_moment=jax.ops.segment_sum(moment, into, S + 1),
     )

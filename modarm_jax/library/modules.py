@@ -56,6 +56,7 @@ class PathJoint:
     axis: np.ndarray
     lower: float  # [rad]
     upper: float  # [rad]
+    effort: float = float("inf")  # torque limit [N m] (URDF <limit effort>; inf: not given)
 
 
 @dataclass(frozen=True)

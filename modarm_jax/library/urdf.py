@@ -187,6 +187,12 @@ def _check_joints(path: Path, joints: Iterable, path_joint_names: set[str], has_
                 raise _err(
                     path, elem, f"reversed or empty limits lower={lim.lower} >= upper={lim.upper}"
                 )
+            effort = getattr(lim, "effort", None)
+            if effort is not None and not (np.isfinite(effort) and effort > 0):
+                raise _err(
+                    path, elem, f"effort={effort}: the torque limit must be a finite number > 0 "
+                    "[N m] (leave it out to skip the joint torque check)",
+                )  # fmt: skip
             axis = _axis(j)
             if not np.all(np.isfinite(axis)) or np.linalg.norm(axis) < 1e-9:
                 raise _err(path, elem, f"invalid axis {axis.tolist()}")
@@ -249,7 +255,10 @@ def _segments(root: str, joints: Iterable, path_joint_names: set[str]):
         if j.type == "revolute" and j.name in path_joint_names:
             axis = _axis(j)
             axis = axis / np.linalg.norm(axis)
-            path_joints.append(PathJoint(j.name, T_joint, axis, j.limit.lower, j.limit.upper))
+            effort = float("inf") if j.limit.effort is None else float(j.limit.effort)
+            path_joints.append(
+                PathJoint(j.name, T_joint, axis, j.limit.lower, j.limit.upper, effort)
+            )
             seg_of[j.child] = seg_of[j.parent] + 1
             T_seg[j.child] = np.eye(4)
         else:

@@ -96,9 +96,10 @@ def reach_batch(
     w_m: float = objective.W_M,
     reach_reward: float = objective.REACH_REWARD,
     num_slots: int = NUM_SLOTS,
+    payload=0.0,
 ) -> DesignScores:
     """Every design (modules [D,N] int32, -1 padded) on every task (target_pos, target_dir
-    [T,3], boxes [T,K]); tolerances from params. Returns [D,T] arrays; q [D,T,num_slots] holds
+    [T,3], boxes [T,K], payload [kg]: scalar or [T]); tolerances from params. Returns [D,T] arrays; q [D,T,num_slots] holds
     each design's joints first (chain order) when its chain was compacted (slotted_chain).
     num_slots: joint slots of the solver (search_slots); a design with more joints is
     reported unreached."""
@@ -109,7 +110,11 @@ def reach_batch(
     t_idx = jnp.tile(jnp.arange(T), D)
     lane_chain = jax.tree.map(lambda x: x[d_idx], chains)
     lane_boxes = jax.tree.map(lambda x: x[t_idx], boxes)
-    res = solve(lane_chain, target_pos[t_idx], target_dir[t_idx], key, lane_boxes, config, params)
+    pay = jnp.asarray(payload, jnp.float32)
+    pay = pay if pay.ndim == 0 else pay[t_idx]
+    res = solve(
+        lane_chain, target_pos[t_idx], target_dir[t_idx], key, lane_boxes, config, params, pay
+    )
     inside = inside_boxes(target_pos, boxes.lo, boxes.hi, boxes.mask)  # [T]
     reached = (res.reached & ~inside[t_idx]).reshape(D, T) & fits[:, None]
     cost = jax.vmap(design_cost, in_axes=(None, 0, None, None))(tables, modules, w_j, w_m)

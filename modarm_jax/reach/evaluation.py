@@ -1,7 +1,9 @@
 """evaluate(): every design x every task through the batched IK, scored with the paper's F.
 
 F(C, T) = reach(C, T) - W_J * N_J(C) - W_M * M(C), reach = 10 when the IK meets the position and
-direction tolerances inside the joint limits without touching an obstacle, else 0.
+direction tolerances inside the joint limits without touching an obstacle, else 0; with the
+physical constraints (the default) the solution must also be free of self-collision and hold
+the arm and the task's payload within every joint's effort limit.
 """
 
 from __future__ import annotations
@@ -14,7 +16,15 @@ import numpy as np
 
 from modarm_jax import program_cache
 from modarm_jax.host import tree_take
-from modarm_jax.ik import Boxes, IKConfig, IKParams, merge_stage2, solve_failures, solve_on_host
+from modarm_jax.ik import (
+    Boxes,
+    IKConfig,
+    IKParams,
+    merge_stage2,
+    solve_failures,
+    solve_on_host,
+    with_constraints,
+)
 from modarm_jax.kinematics import NUM_SLOTS, SMALL_SLOTS, Chain, trim_spheres
 from modarm_jax.library import Design, Library, as_designs
 from modarm_jax.objective import REACH_REWARD, W_J, W_M, design_cost
@@ -35,7 +45,10 @@ DEFAULT_IK = IKConfig(stage2_iterations=IKConfig().iterations)
 class Evaluation:
     """Per design x task results (numpy): reached [D,T] bool, q [D,T,S] [rad] (chain order,
     the first num_joints[d] entries are the design's joints), pos_err [D,T] [m], dir_err [D,T]
-    (1 - n.n_ee), within_limits, collision_free [D,T] bool, score [D,T] (F)."""
+    (1 - n.n_ee), within_limits, collision_free (obstacles, floor) [D,T] bool, score [D,T] (F);
+    self_collision_free [D,T] bool and torque_ratio [D,T] (largest |static torque| / effort over
+    the joints at the solution, with the task's payload; <= 1 holds) are measured and required
+    under the physical constraints, and None under the paper's."""
 
     designs: list[Design]
     reached: np.ndarray
@@ -45,6 +58,15 @@ class Evaluation:
     within_limits: np.ndarray
     collision_free: np.ndarray
     score: np.ndarray
+    self_collision_free: np.ndarray | None
+    torque_ratio: np.ndarray | None
+    constraints: str = "physical"
+
+    @property
+    def torque_ok(self) -> np.ndarray | None:
+        """Static torques within every joint's effort [D,T] (True for joints without efforts);
+        None when not measured."""
+        return None if self.torque_ratio is None else self.torque_ratio <= 1.0
 
     @property
     def total_score(self) -> np.ndarray:
@@ -107,10 +129,14 @@ def evaluate(
     chunk: int = 4096,
     chains: list[Chain] | None = None,
     fixed_shapes: bool = False,
+    constraints: str | None = None,
 ) -> Evaluation:
     """Evaluate designs (Design, names, or a list of them) on tasks with the batched IK.
 
     ik_config: the solver (default DEFAULT_IK: one start per target, then 8 for the failures).
+    constraints: "physical" (no self-collision, static joint torques with the task's payload
+    within the efforts; DEFAULT_IK's) or "paper" (the paper's acceptance); None: as ik_config
+    says.
     The solver works to the strictest tolerance among the tasks; `reached` is then judged per
     task with its own eps_p / eps_n. Lanes (design, task) run in chunks of at most `chunk`.
     num_slots: padded joint slots; None picks 8 when every design has at most 8 joints, else 15
@@ -124,13 +150,13 @@ def evaluate(
     if chains is None:
         chains = _design_chains(ds, num_slots, fixed_shapes)
     key = program_cache.prng_key(0) if key is None else key
-    cfg = ik_config or DEFAULT_IK
+    cfg = with_constraints(ik_config or DEFAULT_IK, constraints)
     eps_p = np.asarray(tasks.eps_p, dtype=np.float64)
     eps_n = np.asarray(tasks.eps_n, dtype=np.float64)
     prm = ik_params or IKParams()
     prm = prm.replace(eps_p=float(eps_p.min()), eps_n=float(eps_n.min()))
     lanes = _solve_lanes(_stack_np(chains), len(ds), tasks, key, cfg, prm, chunk)
-    return _evaluation(ds, tasks, lanes, eps_p, eps_n, w_j, w_m)
+    return _evaluation(ds, tasks, lanes, eps_p, eps_n, w_j, w_m, cfg)
 
 
 def _design_chains(ds: list[Design], num_slots: int | None, fixed_shapes: bool) -> list[Chain]:
@@ -162,6 +188,7 @@ def _solve_lanes(
     T = len(tasks)
     t_pos = np.asarray(tasks.position)
     t_dir = np.asarray(tasks.direction)
+    t_pay = np.asarray(tasks.payload, np.float32)
     padded = pad_boxes(tasks)  # a box bucket: a few more or fewer obstacles share the program
     b_lo, b_hi, b_mask = (np.asarray(x) for x in (padded.box_lo, padded.box_hi, padded.box_mask))
     lanes_d = np.repeat(np.arange(D), T)
@@ -172,7 +199,7 @@ def _solve_lanes(
         d_idx, t_idx = lanes_d[lanes], lanes_t[lanes]
         chain = tree_take(stacked, 0) if D == 1 else tree_take(stacked, d_idx)
         boxes = Boxes(lo=b_lo[t_idx], hi=b_hi[t_idx], mask=b_mask[t_idx])
-        return chain, t_pos[t_idx], t_dir[t_idx], boxes
+        return chain, t_pos[t_idx], t_dir[t_idx], boxes, t_pay[t_idx]
 
     k1, k2 = program_cache.split(key)
     parts, B_max = [], 0
@@ -180,18 +207,18 @@ def _solve_lanes(
         idx = np.arange(start, min(n, start + chunk))
         B = _bucket(len(idx), chunk)
         B_max = max(B_max, B)
-        ch, tp, td, bx = inputs(np.concatenate([idx, np.full(B - len(idx), idx[0])]))
-        res = solve_on_host(ch, tp, td, program_cache.fold_in(k1, c), bx, cfg, prm)
+        ch, tp, td, bx, pay = inputs(np.concatenate([idx, np.full(B - len(idx), idx[0])]))
+        res = solve_on_host(ch, tp, td, program_cache.fold_in(k1, c), bx, cfg, prm, pay)
         parts.append(tree_take(res, slice(0, len(idx))))
     res = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
     fail = np.flatnonzero(~np.asarray(res.reached))
     if fail.size and cfg.has_stage2:
         res2 = solve_failures(lambda i: inputs(fail[i]), fail.size, k2, cfg, prm, B_max)
         res = merge_stage2(res, fail, res2, prm)
-    out = {name: np.asarray(getattr(res, name)) for name in ("within_limits", "collision_free")}
-    out |= {
-        name: np.asarray(getattr(res, name), np.float64) for name in ("pos_err", "dir_err", "q")
-    }
+    flags = ("within_limits", "collision_free", "self_collision_free")
+    out = {name: np.asarray(getattr(res, name)) for name in flags}
+    floats = ("pos_err", "dir_err", "q", "torque_ratio")
+    out |= {name: np.asarray(getattr(res, name), np.float64) for name in floats}
     return out
 
 
@@ -203,9 +230,11 @@ def _evaluation(
     eps_n: np.ndarray,
     w_j: float,
     w_m: float,
+    cfg: IKConfig,
 ) -> Evaluation:
     """The Evaluation of the solved lanes: reached judged per task with its own tolerances (a
-    target inside an obstacle is unreachable, whatever the arm does), scored with F."""
+    target inside an obstacle is unreachable, whatever the arm does) and the checks cfg makes,
+    scored with F."""
     D, T = len(ds), len(tasks)
     lanes_t = np.tile(np.arange(T), D)
     ok = (
@@ -213,6 +242,8 @@ def _evaluation(
         & (lanes["dir_err"] <= eps_n[lanes_t])
         & lanes["within_limits"]
         & lanes["collision_free"]
+        & lanes["self_collision_free"]
+        & (lanes["torque_ratio"] <= 1.0)
     )
     b_lo, b_hi, b_mask = (np.asarray(x) for x in (tasks.box_lo, tasks.box_hi, tasks.box_mask))
     inside = inside_boxes(np.asarray(tasks.position), b_lo, b_hi, b_mask)
@@ -230,4 +261,16 @@ def _evaluation(
         within_limits=lanes["within_limits"].reshape(D, T),
         collision_free=lanes["collision_free"].reshape(D, T),
         score=score,
+        self_collision_free=lanes["self_collision_free"].reshape(D, T)
+        if cfg.self_collision
+        else None,
+        torque_ratio=lanes["torque_ratio"].reshape(D, T) if cfg.torques else None,
+        constraints=_constraints_name(cfg),
     )
+
+
+def _constraints_name(cfg: IKConfig) -> str:
+    """ "physical", "paper" or "custom" (one of the two physical checks on)."""
+    if cfg.self_collision and cfg.torques:
+        return "physical"
+    return "custom" if cfg.self_collision or cfg.torques else "paper"

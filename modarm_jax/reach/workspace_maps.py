@@ -198,7 +198,9 @@ class _Host:
         self.pe[idx] = r.pos_err
         self.de[idx] = r.dir_err
         self.within[idx] = r.within_limits
-        self.free[idx] = r.collision_free
+        # feasible: no obstacle or floor contact, and (physical constraints) no self-collision
+        # and static torques within the efforts
+        self.free[idx] = r.collision_free & r.self_collision_free & (r.torque_ratio <= 1.0)
         self.ok[idx] = r.reached
 
     def collect1(self, place: Placement, idx, res: IKResult) -> None:

@@ -19,7 +19,8 @@ class Reachability:
 
     position, direction [N,3] float32 (target [m], unit tool direction); eps_p [N] [m], eps_n
     [N] (1 - n.n_ee): tolerances; reached, within_limits, collision_free, inside_obstacle [N]
-    bool; pos_err [N] [m], dir_err [N] (1 - n.n_ee) of the best IK solution; q [N, N_J] float32
+    bool (collision_free: no obstacle or floor contact and, when the solver checks them, no
+    self-collision and static joint torques within the efforts); pos_err [N] [m], dir_err [N] (1 - n.n_ee) of the best IK solution; q [N, N_J] float32
     [rad] (design's joints, chain order; None with keep_q=False); obstacles: the shared scene as
     boxes [K,2,3] [m] (None when there is none or the obstacles differ per target); region [2,3]
     [m]: the box the slices cover; info: settings, timings [s], device memory [bytes].

@@ -16,7 +16,14 @@ from modarm_jax.tasks.obstacles import (
 )
 from modarm_jax.tasks.sampling import TARGET_HI, TARGET_LO, sample_tasks
 from modarm_jax.tasks.task_files import load_tasks, tasks_to_json
-from modarm_jax.tasks.task_set import TASK_BUCKETS, Tasks, make_tasks, pad_tasks, task_bucket
+from modarm_jax.tasks.task_set import (
+    MAX_PAYLOAD,
+    TASK_BUCKETS,
+    Tasks,
+    make_tasks,
+    pad_tasks,
+    task_bucket,
+)
 
 __all__ = [
     "TASK_SPACE_LO",
@@ -38,6 +45,7 @@ __all__ = [
     "tasks_to_json",
     "Tasks",
     "make_tasks",
+    "MAX_PAYLOAD",
     "TASK_BUCKETS",
     "task_bucket",
     "pad_tasks",

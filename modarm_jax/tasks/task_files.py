@@ -17,7 +17,7 @@ from modarm_jax.tasks.obstacles import (
     _boxes_of,
     _check_boxes,
 )
-from modarm_jax.tasks.task_set import Tasks, make_tasks
+from modarm_jax.tasks.task_set import MAX_PAYLOAD, Tasks, make_tasks
 
 __all__ = ["load_tasks", "tasks_to_json"]
 
@@ -35,7 +35,7 @@ def load_tasks(path: str | Path) -> Tasks:
 def _tasks_from_json(data) -> Tasks:
     items = _task_items(data)
     fields = [_task_fields(data, i, it) for i, it in enumerate(items)]
-    pos, dirs, eps_p, eps_n, obs = (list(x) for x in zip(*fields, strict=True))
+    pos, dirs, eps_p, eps_n, obs, pay = (list(x) for x in zip(*fields, strict=True))
     d = np.asarray(_as_float(dirs, "direction"))
     for i, v in enumerate(d):
         n = np.linalg.norm(v)
@@ -59,7 +59,14 @@ def _tasks_from_json(data) -> Tasks:
         for name, val in (("eps_p", eps_p[i]), ("eps_n", eps_n[i])):
             if not isinstance(val, int | float) or not np.isfinite(val) or val <= 0:
                 raise TaskError(f"tasks[{i}].{name}: tolerance must be a number > 0, got {val!r}")
-    return make_tasks(p, d, obstacles=obs, eps_p=eps_p, eps_n=eps_n)
+        val = pay[i]
+        if isinstance(val, bool) or not isinstance(val, int | float) or not np.isfinite(val):
+            raise TaskError(f"tasks[{i}].payload: expected a mass in kg, got {val!r}")
+        if not 0 <= val <= MAX_PAYLOAD:
+            raise TaskError(
+                f"tasks[{i}].payload: a payload must be 0..{MAX_PAYLOAD:g} kg, got {val}"
+            )
+    return make_tasks(p, d, obstacles=obs, eps_p=eps_p, eps_n=eps_n, payload=pay)
 
 
 def _task_items(data) -> list:
@@ -68,7 +75,8 @@ def _task_items(data) -> list:
         raise TaskError(
             f"top level must be an object with a 'tasks' list, got {type(data).__name__}"
         )
-    unknown = set(data) - {"tasks", "eps_p", "eps_n", "obstacles", "edge", "description", "name"}
+    top = {"tasks", "eps_p", "eps_n", "payload", "obstacles", "edge", "description", "name"}
+    unknown = set(data) - top
     if unknown:
         raise TaskError(f"unknown top-level keys {sorted(unknown)}")
     items = data.get("tasks")
@@ -80,7 +88,7 @@ def _task_items(data) -> list:
 
 
 def _task_fields(data: dict, i: int, it) -> tuple:
-    """(position, direction, eps_p, eps_n, obstacles) of task i, the file-wide defaults and
+    """(position, direction, eps_p, eps_n, obstacles, payload) of task i, the file-wide defaults and
     obstacles merged in (obstacles as {"boxes": [...]} or None)."""
     if not isinstance(it, dict):
         raise TaskError(f"tasks[{i}]: must be an object, got {it!r}")
@@ -91,7 +99,7 @@ def _task_fields(data: dict, i: int, it) -> tuple:
         arr = _as_float(v, f"tasks[{i}].{key}")
         if arr.shape != (3,):
             raise TaskError(f"tasks[{i}].{key}: expected 3 numbers, got {v!r}")
-    unknown = set(it) - {"position", "direction", "eps_p", "eps_n", "obstacles", "name"}
+    unknown = set(it) - {"position", "direction", "eps_p", "eps_n", "payload", "obstacles", "name"}
     if unknown:
         raise TaskError(f"tasks[{i}]: unknown keys {sorted(unknown)}")
     eps_p = it.get("eps_p", data.get("eps_p", 0.1))
@@ -99,7 +107,8 @@ def _task_fields(data: dict, i: int, it) -> tuple:
     shared = _boxes_of(data.get("obstacles"), "obstacles", data.get("edge", CELL))
     own = _boxes_of(it.get("obstacles"), f"tasks[{i}].obstacles", data.get("edge", CELL))
     obs = {"boxes": np.concatenate([shared, own]).tolist()} if len(shared) + len(own) else None
-    return it["position"], it["direction"], eps_p, eps_n, obs
+    payload = it.get("payload", data.get("payload", 0.0))
+    return it["position"], it["direction"], eps_p, eps_n, obs, payload
 
 
 def tasks_to_json(tasks: Tasks) -> dict:
@@ -112,6 +121,8 @@ def tasks_to_json(tasks: Tasks) -> dict:
             "eps_p": float(tasks.eps_p[t]),
             "eps_n": float(tasks.eps_n[t]),
         }
+        if float(tasks.payload[t]):
+            item["payload"] = float(tasks.payload[t])
         b = tasks.boxes(t)
         if len(b):
             item["obstacles"] = {"boxes": b.tolist()}

@@ -20,7 +20,7 @@ from modarm_jax.tasks.obstacles import (
     _check_boxes,
 )
 
-__all__ = ["Tasks", "make_tasks", "TASK_BUCKETS", "task_bucket", "pad_tasks"]
+__all__ = ["Tasks", "make_tasks", "MAX_PAYLOAD", "TASK_BUCKETS", "task_bucket", "pad_tasks"]
 
 # padded task counts of the device programs: one compile per bucket, multiples of the last above
 TASK_BUCKETS = (8, 16, 32, 64)
@@ -29,7 +29,8 @@ TASK_BUCKETS = (8, 16, 32, 64)
 @struct.dataclass
 class Tasks:
     """T tasks. position, direction [T, 3]; eps_p [T] [m]; eps_n [T] (1 - n.n_ee);
-    obstacle boxes per task: box_lo, box_hi [T, K, 3] [m] with box_mask [T, K]."""
+    obstacle boxes per task: box_lo, box_hi [T, K, 3] [m] with box_mask [T, K]; payload [T]
+    [kg] held at the tool point (the static joint torque check)."""
 
     position: jax.Array
     direction: jax.Array
@@ -38,6 +39,7 @@ class Tasks:
     box_lo: jax.Array
     box_hi: jax.Array
     box_mask: jax.Array
+    payload: jax.Array
 
     def __len__(self) -> int:
         return int(self.position.shape[0])
@@ -60,13 +62,15 @@ def make_tasks(
     eps_n: float | Sequence[float] = 0.1,
     edge: float = CELL,
     check_space: bool = True,
+    payload: float | Sequence[float] = 0.0,
 ) -> Tasks:
     """Build validated Tasks from arrays of shape [T, 3] (positions [m], unit directions).
 
     obstacles: None; cube centres [K, 3] (edge `edge` [m]) or an occupancy grid [8, 8, 4]
     shared by all tasks; or a list of T such specs (one per task). Raises TaskError naming the
     field and value for NaNs, zero or non-unit directions, targets outside the task space,
-    obstacles overlapping the base, bad tolerances and empty task lists."""
+    obstacles overlapping the base, bad tolerances, payloads outside 0..MAX_PAYLOAD [kg] and
+    empty task lists."""
     pos, dirs = _targets(positions, directions, check_space)
     T = pos.shape[0]
     eps_p_arr = np.broadcast_to(_as_float(eps_p, "eps_p"), (T,)).copy()
@@ -76,6 +80,7 @@ def make_tasks(
         if len(bad):
             raise TaskError(f"{name}[{bad[0]}]: tolerance must be > 0, got {arr[bad[0]]}")
     box_lo, box_hi, box_mask = _box_arrays(_task_boxes(obstacles, T, edge))
+    payload_arr = _payloads(payload, T)
     return Tasks(
         position=pos,
         direction=dirs,
@@ -84,7 +89,31 @@ def make_tasks(
         box_lo=box_lo,
         box_hi=box_hi,
         box_mask=box_mask,
+        payload=payload_arr,
     )
+
+
+MAX_PAYLOAD = 100.0  # [kg]: larger payloads are refused as input errors
+
+
+def _payloads(payload, T: int) -> np.ndarray:
+    """Payloads [T] [kg]: one number for every task or one per task, each in 0..MAX_PAYLOAD."""
+    if isinstance(payload, bool) or (
+        isinstance(payload, list | tuple) and any(isinstance(v, bool) for v in payload)
+    ):
+        raise TaskError(f"payload: expected a mass in kg, got {payload!r}")
+    arr = _as_float(payload, "payload")
+    if arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != T):
+        raise TaskError(
+            f"payload: expected one number or {T} (one per task), got shape {arr.shape}"
+        )
+    arr = np.broadcast_to(arr, (T,)).copy()
+    bad = np.flatnonzero(~(np.isfinite(arr) & (arr >= 0) & (arr <= MAX_PAYLOAD)))
+    if len(bad):
+        raise TaskError(
+            f"payload[{bad[0]}]: a payload must be 0..{MAX_PAYLOAD:g} kg, got {arr[bad[0]]}"
+        )
+    return arr
 
 
 def _targets(positions, directions, check_space: bool) -> tuple[np.ndarray, np.ndarray]:

@@ -15,16 +15,28 @@ DEMO_TASKS = "experiments/tasks/demo_tasks.json"
 
 
 def test_check_prints_table_and_writes_json(capsys, tmp_path):
+    """The physical checks by default (each task's self-collision and torque ratio reported, a
+    reached task passes both); --paper-checks: the paper's acceptance, nothing of them."""
     out_json = tmp_path / "check.json"
     rc = main(["check", str(ROOT / DEMO_DESIGN), str(ROOT / DEMO_TASKS), "--restarts", "4",
                "--json", str(out_json)])  # fmt: skip
     assert rc == 0
     out = capsys.readouterr().out
-    assert "base_pedestal -> shoulder" in out and "pos err [mm]" in out
+    assert "base_pedestal -> shoulder" in out and "pos err [mm]" in out and "self-coll." in out
     data = json.loads(out_json.read_text())
+    assert data["constraints"] == "physical"
     assert len(data["tasks"]) == 5 and data["num_joints"] == 5
-    assert sum(t["reached"] for t in data["tasks"]) >= 4
     assert all(len(t["q"]) == 5 for t in data["tasks"])
+    for t in data["tasks"]:
+        assert t["torque_ok"] == (t["torque_ratio"] <= 1.0)
+        assert not t["reached"] or (t["self_collision_free"] and t["torque_ok"])
+    rc = main(["check", str(ROOT / DEMO_DESIGN), str(ROOT / DEMO_TASKS), "--restarts", "4",
+               "--json", str(out_json), "--paper-checks"])  # fmt: skip
+    assert rc == 0 and "paper checks" in capsys.readouterr().out
+    data = json.loads(out_json.read_text())
+    assert data["constraints"] == "paper"
+    assert sum(t["reached"] for t in data["tasks"]) >= 4
+    assert all("self_collision_free" not in t for t in data["tasks"])
 
 
 def test_export_writes_loadable_files(tmp_path, capsys):

@@ -37,7 +37,7 @@ def test_scorer_keys_equal_eager_fold_in():
                 want = jax.random.key_data(want)
             np.testing.assert_array_equal(block[i], np.asarray(want))
     typed = jax.random.key(3, impl="rbg")  # the scorer hands on a key of the same kind
-    sc = ds.Scorer(*([None] * 8), key=typed, w_j=0.0, w_m=0.0, batch_sizes=(1,), budget=1)
+    sc = ds.Scorer(*([None] * 9), key=typed, w_j=0.0, w_m=0.0, batch_sizes=(1,), budget=1)
     k = sc.next_key()
     assert jax.random.key_impl(k) == jax.random.key_impl(typed)
     np.testing.assert_array_equal(

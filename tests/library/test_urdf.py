@@ -56,6 +56,9 @@ BAD_MODULES = {
         r"joint 'q'.*'continuous'",
     ),
     "reversed_limits": (active(lower=1.0, upper=-1.0), r"joint 'q'.*lower=1.0 >= upper=-1.0"),
+    "zero_effort": (active().replace('effort="10"', 'effort="0"'), r"joint 'q'.*effort=0\.0"),
+    "negative_effort": (active().replace('effort="10"', 'effort="-5"'), r"joint 'q'.*effort=-5"),
+    "nan_effort": (active().replace('effort="10"', 'effort="nan"'), r"joint 'q'.*effort=nan"),
     "missing_limits": (
         re.sub(r"<limit [^>]*/>", "", active()),
         r"joint 'q'.*without <limit",
@@ -97,3 +100,12 @@ def test_two_joint_module_allowed_when_the_library_says_so(tmp_path):
     lib = load_library(folder)
     assert lib["two"].num_joints == 2
     assert lib.design(["base", "two", "two", "gripper"]).num_joints == 4
+
+
+def test_effort_is_read_and_optional(tmp_path):
+    """A joint's <limit effort> becomes its torque limit [N m]; without it there is none (inf)."""
+    with_effort = load_module(_load_one(tmp_path, "roll", active()))
+    assert with_effort.joints[0].effort == pytest.approx(10.0)
+    text = active(name="roll2").replace(' effort="10"', "")
+    without = load_module(_load_one(tmp_path, "roll2", text))
+    assert without.joints[0].effort == float("inf")

@@ -16,7 +16,10 @@ from modarm_jax.compiler import design_mjcf
 from modarm_jax.ik import IKConfig
 
 SLOTS = 8
-CFG = IKConfig(restarts=4, stage2_restarts=8, stage2_iterations=96)  # stage 2 on stage 1's program
+# stage 2 on stage 1's program; the paper's acceptance: these tests are about the IK on FK targets
+CFG = IKConfig(
+    restarts=4, stage2_restarts=8, stage2_iterations=96, self_collision=False, torques=False
+)
 
 LONG = ["base_pedestal", "shoulder", "bend_90", "elbow", "link_350", "bend_90", "elbow",
         "link_200", "bend_90", "wrist", "gripper"]  # fmt: skip

@@ -118,7 +118,8 @@ def test_stage1_equals_one_shot_solve(library, fk_targets):
     np.testing.assert_allclose(r.pos_err, np.asarray(one.pos_err), atol=1e-5)
     np.testing.assert_allclose(r.dir_err, np.asarray(one.dir_err), atol=1e-5)
     np.testing.assert_array_equal(r.within_limits, np.asarray(one.within_limits))
-    np.testing.assert_array_equal(r.collision_free, np.asarray(one.collision_free))
+    feasible = one.collision_free & one.self_collision_free & (one.torque_ratio <= 1.0)
+    np.testing.assert_array_equal(r.collision_free, np.asarray(feasible))
     np.testing.assert_array_equal(r.reached, np.asarray(one.reached) & ~r.inside_obstacle)
 
 

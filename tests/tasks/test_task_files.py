@@ -52,6 +52,11 @@ def test_load_tasks_roundtrip(tmp_path):
          r"tasks\[0\]\.obstacles.*overlaps the base"),
         ({"tasks": [{"position": [0.3, 0, 0.5], "direction": [0, 0, 1], "eps_p": -1}]}, r"tasks\[0\]\.eps_p"),
         ({"tasks": [{"position": [0.3, 0, 0.5], "direction": [0, 0, 1], "speed": 1}]}, r"unknown keys \['speed'\]"),
+        ({"tasks": [{"position": [0.3, 0, 0.5], "direction": [0, 0, 1], "payload": -1}]}, r"tasks\[0\]\.payload.*0\.\.100 kg, got -1"),
+        ({"tasks": [{"position": [0.3, 0, 0.5], "direction": [0, 0, 1], "payload": 1e6}]}, r"tasks\[0\]\.payload.*got 1000000"),
+        ({"payload": "heavy", "tasks": [{"position": [0.3, 0, 0.5], "direction": [0, 0, 1]}]}, r"tasks\[0\]\.payload: expected a mass in kg, got 'heavy'"),
+        ({"tasks": [{"position": [0.3, 0, 0.5], "direction": [0, 0, 1], "payload": True}]}, r"tasks\[0\]\.payload: expected a mass"),
+        ('{"tasks": [{"position": [0.3, 0, 0.5], "direction": [0, 0, 1], "payload": NaN}]}', r"tasks\[0\]\.payload: expected a mass in kg, got nan"),
     ],
 )  # fmt: skip
 def test_load_tasks_errors_name_file_and_field(tmp_path, data, pattern):
@@ -59,3 +64,19 @@ def test_load_tasks_errors_name_file_and_field(tmp_path, data, pattern):
     with pytest.raises(TaskError, match=pattern) as info:
         load_tasks(p)
     assert str(p) in str(info.value) and isinstance(info.value, ModarmError)
+
+
+def test_payload_per_task_and_file_wide(tmp_path):
+    """A file-wide payload applies to every task that gives none; the round trip keeps it."""
+    data = {
+        "payload": 0.5,
+        "tasks": [
+            {"position": [0.3, 0.1, 0.4], "direction": [0, 0, -1]},
+            {"position": [0.2, -0.3, 0.6], "direction": [1, 0, 0], "payload": 2.0},
+        ],
+    }
+    t = load_tasks(_write(tmp_path, data))
+    np.testing.assert_allclose(t.payload, [0.5, 2.0])
+    np.testing.assert_allclose(load_tasks(_write(tmp_path, tasks_to_json(t))).payload, [0.5, 2.0])
+    plain = load_tasks(_write(tmp_path, {"tasks": data["tasks"][:1]}))
+    np.testing.assert_allclose(plain.payload, [0.0])

@@ -1,0 +1,171 @@
+"""The physical checks against MuJoCo C on the exported MJCF: static joint torques equal
+qfrc_bias at zero velocity (plus the payload through the tool Jacobian), on the template chain
+and on the device-assembled one; every MuJoCo self-contact between checked pairs is found.
+And the checks inside solve: a solution that self-collides or overloads a joint is not
+reported reached, and the paper's acceptance ignores both."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from modarm_jax.compiler import compile_chain
+from modarm_jax.compiler.mjcf import design_mjcf
+from modarm_jax.design_search.space import random_design
+from modarm_jax.ik import (
+    GRAVITY,
+    IKConfig,
+    as_f32_chain,
+    lanes_holding_torques,
+    lanes_self_free,
+    pack_chain,
+    solve,
+    with_constraints,
+)
+from modarm_jax.kinematics import (
+    assemble_chain,
+    compact_chain,
+    design_indices,
+    module_tables,
+    trim_spheres,
+)
+
+DEMO = ["base_pedestal", "shoulder", "elbow", "link_500", "elbow", "link_350", "wrist", "elbow",
+        "gripper"]  # fmt: skip
+SLOTS = 8
+
+_torques = jax.jit(lambda c, q, pay: lanes_holding_torques(c, pack_chain(c), q, pay))
+_self_free = jax.jit(lambda c, q: lanes_self_free(c, pack_chain(c), q, 0.0))
+
+
+def _model(design, filter_parent=True):
+    m = mujoco.MjModel.from_xml_string(design_mjcf(design))
+    if not filter_parent:  # link bodies one joint apart are checked too
+        m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_FILTERPARENT
+    return m, mujoco.MjData(m)
+
+
+def _random_q(chain, n, rng):
+    lo, hi = np.asarray(chain.lower), np.asarray(chain.upper)
+    q = np.zeros((1, n, SLOTS))
+    k = int(chain.num_joints)
+    q[0, :, :k] = rng.uniform(lo[:k], hi[:k], (n, k))
+    return q
+
+
+def test_holding_torques_match_mujoco_qfrc_bias(library):
+    """At random joint values: the template chain's static torques equal MuJoCo's qfrc_bias
+    (zero velocity) to 1e-6 of the largest torque; with a payload, qfrc_bias + J_tool^T m g;
+    the device-assembled chain gives the same torques."""
+    d = library.design(DEMO)
+    ch = compile_chain(d, SLOTS)
+    q = _random_q(ch, 6, np.random.default_rng(0))
+    n = d.num_joints
+    m, data = _model(d)
+    tool = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tool")
+    tau0 = np.asarray(_torques(ch, jnp.asarray(q, jnp.float32), 0.0))[:, 0]  # [S, B]
+    tau1 = np.asarray(_torques(ch, jnp.asarray(q, jnp.float32), 1.5))[:, 0]
+    for b in range(q.shape[1]):
+        data.qpos[:] = q[0, b, :n]
+        mujoco.mj_forward(m, data)
+        want = data.qfrc_bias.copy()
+        scale = np.abs(want).max()
+        np.testing.assert_allclose(tau0[:n, b], want, atol=1e-6 * scale)
+        jac = np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, data, jac, None, tool)
+        with_payload = want + jac.T @ np.array([0.0, 0.0, 1.5 * GRAVITY])
+        np.testing.assert_allclose(tau1[:n, b], with_payload, atol=1e-6 * scale)
+    assert np.all(np.abs(tau0[n:]) < 1e-9)  # empty slots (MuJoCo's 1e-9 kg bound mass)
+    tables = module_tables(library)
+    dev = compact_chain(assemble_chain(tables, jnp.asarray(design_indices(library, DEMO))), SLOTS)
+    tau_dev = np.asarray(_torques(dev, jnp.asarray(q, jnp.float32), 1.5))[:, 0]
+    np.testing.assert_allclose(tau_dev, tau1, atol=1e-5 * np.abs(tau1).max())
+
+
+def _checked_contacts(m, data, gmod, gframe) -> set:
+    """MuJoCo's penetrating contacts between geoms the self-collision rule checks (modules two
+    or more apart, different frames)."""
+    out = set()
+    for c in data.contact[: data.ncon]:
+        a, b = c.geom1, c.geom2
+        if c.dist < 0 and abs(gmod[a] - gmod[b]) >= 2 and gframe[a] != gframe[b]:
+            out.add((min(a, b), max(a, b)))
+    return out
+
+
+def _geom_module_and_frame(m):
+    """Each geom's module (its name mII_...) and joint frame (its frameKK ancestor; 0: world)."""
+
+    def frame(b):
+        while b:
+            name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b)
+            if name.startswith("frame"):
+                return int(name[5:])
+            b = m.body_parentid[b]
+        return 0
+
+    gmod = [int(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g)[1:3]) for g in range(m.ngeom)]
+    return np.array(gmod), np.array([frame(m.geom_bodyid[g]) for g in range(m.ngeom)])
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_self_collision_finds_every_mujoco_self_contact(library, seed):
+    """Random designs of the bundled library at random in-limit joint values: every pose where
+    MuJoCo C finds two checked geoms penetrating (pairs already touching at q = 0 excepted, as
+    the rule skips them) is flagged; false alarms (flagged, no such contact) stay below half
+    of the contact-free poses (the sphere covers are up to 25% wider than the geoms)."""
+    rng = np.random.default_rng(seed)
+    contacts = missed = alarms = poses = 0
+    for _ in range(4):
+        d = library.design(random_design(rng, library, 12))
+        if d.num_joints == 0 or d.num_joints > SLOTS:
+            continue
+        ch = as_f32_chain(trim_spheres([compile_chain(d, SLOTS)])[0])
+        q = _random_q(ch, 48, rng)
+        flagged = ~np.asarray(_self_free(ch, jnp.asarray(q, jnp.float32)))[0]
+        m, data = _model(d, filter_parent=False)
+        gmod, gframe = _geom_module_and_frame(m)
+        mujoco.mj_forward(m, data)
+        at_zero = _checked_contacts(m, data, gmod, gframe)
+        for b in range(q.shape[1]):
+            data.qpos[:] = q[0, b, : d.num_joints]
+            mujoco.mj_forward(m, data)
+            hit = bool(_checked_contacts(m, data, gmod, gframe) - at_zero)
+            poses += 1
+            contacts += hit
+            missed += hit and not flagged[b]
+            alarms += flagged[b] and not hit
+    assert poses and contacts, "no self-contact in the sample: the test checks nothing"
+    assert missed == 0
+    assert alarms < 0.5 * (poses - contacts)
+
+
+def test_solve_rejects_self_collision_and_overloaded_joints(library):
+    """The demo design's solutions on FK targets: under the physical checks no reported
+    solution self-collides or exceeds an effort; the paper's acceptance reaches at least as
+    many, and some of those it reaches fail a physical check."""
+    d = library.design(DEMO)
+    ch = as_f32_chain(trim_spheres([compile_chain(d, SLOTS)])[0])
+    q = _random_q(ch, 64, np.random.default_rng(2))
+    m, data = _model(d)
+    tool = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tool")
+    pos, dirs = [], []
+    for b in range(q.shape[1]):
+        data.qpos[:] = q[0, b, : d.num_joints]
+        mujoco.mj_forward(m, data)
+        pos.append(data.site_xpos[tool].copy())
+        dirs.append(data.site_xmat[tool].reshape(3, 3)[:, 2].copy())
+    pos, dirs = np.asarray(pos, np.float32), np.asarray(dirs, np.float32)
+    cfg = IKConfig(restarts=4, floor=False)
+    phys = solve(ch, pos, dirs, jax.random.key(0), None, cfg)
+    paper = solve(ch, pos, dirs, jax.random.key(0), None, with_constraints(cfg, "paper"))
+    reached = np.asarray(phys.reached)
+    assert np.all(np.asarray(phys.self_collision_free)[reached])
+    assert np.all(np.asarray(phys.torque_ratio)[reached] <= 1.0)
+    assert np.asarray(paper.reached).sum() >= reached.sum() > 0
+    again = solve(ch, pos, dirs, jax.random.key(0), None, cfg)
+    infeasible = ~np.asarray(again.self_collision_free) | (np.asarray(again.torque_ratio) > 1)
+    assert infeasible.any()  # the FK poses include self-colliding or overloaded ones
