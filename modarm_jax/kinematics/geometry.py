@@ -10,15 +10,18 @@ __all__ = ["covering_spheres", "mjcf_size", "homogeneous", "rpy_from_matrix"]
 def covering_spheres(kind: str, size: tuple[float, ...]) -> list[tuple[np.ndarray, float]]:
     """Spheres whose union covers the geom (MJCF sizes: box half-extents, cylinder
     (radius, half-length), sphere (radius,)), in the geom frame. Conservative by design:
-    spacing <= 1.5 x the radius, so radii grow by at most 25%."""
+    a cylinder is cut into slices no longer than 1.5 x its radius, each covered by the sphere
+    through its rims (radii grow by at most 25%, and a flat end is passed by at most half a
+    radius), a box into near-cubic cells covered by their circumscribed spheres."""
     if kind == "sphere":
         return [(np.zeros(3), float(size[0]))]
     if kind == "cylinder":
+        # n slices of length d <= 1.5 r, a sphere at each slice's centre through its rims
         r, h = float(size[0]), float(size[1])
         n = max(1, int(np.ceil(2 * h / (1.5 * r))))
         d = 2 * h / n
         R = float(np.hypot(r, d / 2))
-        return [(np.array([0.0, 0.0, -h + i * d]), R) for i in range(n + 1)]
+        return [(np.array([0.0, 0.0, -h + (i + 0.5) * d]), R) for i in range(n)]
     if kind == "box":
         half = np.asarray(size[:3], dtype=np.float64)
         t = float(half.min())  # cells roughly cubes of the smallest extent

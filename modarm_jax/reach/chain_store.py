@@ -22,9 +22,11 @@ __all__ = ["stored_chain"]
 
 @functools.lru_cache(maxsize=1)
 def _compiler_hash() -> str:
-    """The chain compiler's source (compiler/, kinematics/chain.py) and MuJoCo's version."""
+    """The chain compiler's source (compiler/, kinematics/chain.py and geometry.py: the sphere
+    covers) and MuJoCo's version."""
     root = Path(__file__).resolve().parents[1]
-    paths = sorted((root / "compiler").glob("*.py")) + [root / "kinematics" / "chain.py"]
+    kin = [root / "kinematics" / n for n in ("chain.py", "geometry.py")]
+    paths = sorted((root / "compiler").glob("*.py")) + kin
     return files_hash(root, paths, metadata.version("mujoco"))
 
 

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import warnings
 
 import jax
 import numpy as np
 
 from modarm_jax import program_cache
+from modarm_jax.errors import ModarmError
 from modarm_jax.host import tree_take
 from modarm_jax.ik import (
     Boxes,
@@ -151,9 +153,11 @@ def evaluate(
         chains = _design_chains(ds, num_slots, fixed_shapes)
     key = program_cache.prng_key(0) if key is None else key
     cfg = with_constraints(ik_config or DEFAULT_IK, constraints)
+    if cfg.torques:
+        warn_without_efforts(library)
     eps_p = np.asarray(tasks.eps_p, dtype=np.float64)
     eps_n = np.asarray(tasks.eps_n, dtype=np.float64)
-    prm = ik_params or IKParams()
+    prm = check_params(ik_params or IKParams())
     prm = prm.replace(eps_p=float(eps_p.min()), eps_n=float(eps_n.min()))
     lanes = _solve_lanes(_stack_np(chains), len(ds), tasks, key, cfg, prm, chunk)
     return _evaluation(ds, tasks, lanes, eps_p, eps_n, w_j, w_m, cfg)
@@ -274,3 +278,32 @@ def _constraints_name(cfg: IKConfig) -> str:
     if cfg.self_collision and cfg.torques:
         return "physical"
     return "custom" if cfg.self_collision or cfg.torques else "paper"
+
+
+_WARNED: set[str] = set()
+
+
+def warn_without_efforts(library: Library) -> None:
+    """Say once per library (on stderr, as a warning) that no joint carries an effort limit,
+    so the static torque check passes every solution."""
+    if any(np.isfinite(j.effort) for m in library.modules for j in m.joints):
+        return
+    if str(library.path) not in _WARNED:
+        _WARNED.add(str(library.path))
+        warnings.warn(
+            f"library {library.path}: no joint has an effort limit (URDF <limit effort>), so "
+            "the static joint torque check is skipped",
+            stacklevel=3,
+        )
+
+
+def check_params(params: IKParams) -> IKParams:
+    """params with its self_margin checked: a finite number >= 0 [m] (ModarmError)."""
+    m = params.self_margin
+    if (
+        isinstance(m, bool)
+        or not np.all(np.isfinite(np.asarray(m, float)))
+        or np.any(np.asarray(m, float) < 0)
+    ):
+        raise ModarmError(f"ik_params.self_margin: must be a finite number >= 0 [m], got {m!r}")
+    return params

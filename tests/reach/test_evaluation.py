@@ -134,3 +134,31 @@ def test_chain_cache_is_per_module_object(library):
     assert b is not a
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_physical_checks_bad_settings_and_a_library_without_efforts(tmp_path):
+    """A library whose joints carry no effort says so once (the torque check passes
+    everything); a malformed self_margin or constraints value is a ModarmError."""
+    import warnings
+
+    from urdfs import tiny_library, write_library
+
+    from modarm_jax import IKParams, ModarmError
+    from modarm_jax.library import load_library
+
+    mods = {n: t.replace(' effort="10"', "") for n, t in tiny_library().items()}
+    lib = load_library(write_library(tmp_path / "lib", mods))
+    tasks = make_tasks([[0.2, 0.0, 0.3]], [[0.0, 0.0, 1.0]])
+    names = ["base", "roll", "link_300", "gripper"]
+    cfg = IKConfig(restarts=1, stage2_restarts=0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ev = evaluate(lib, names, tasks, ik_config=cfg)
+        evaluate(lib, names, tasks, ik_config=cfg)
+    said = [w for w in caught if "no joint has an effort limit" in str(w.message)]
+    assert len(said) == 1 and np.all(ev.torque_ratio == 0)
+    for margin in (-0.01, float("nan"), True):
+        with pytest.raises(ModarmError, match="self_margin"):
+            evaluate(lib, names, tasks, ik_config=cfg, ik_params=IKParams(self_margin=margin))
+    with pytest.raises(ModarmError, match="constraints: expected one of"):
+        evaluate(lib, names, tasks, ik_config=cfg, constraints="strict")

@@ -1,0 +1,163 @@
+"""Cost and effect of the physical checks (self-collision, static joint torques), side by side
+with the paper's acceptance, in one process:
+
+1. the IK benchmark path: `evaluate` of a 6-joint design on 8192 forward-kinematics targets
+   (no obstacles), warm, median of 5 calls: targets/s and reached share per acceptance;
+2. the search's scorer: one `reach_batch` call of 64 random designs on the demo tasks, warm,
+   median of 5: ms per call, and the first call (trace and compile, no caches);
+3. Table 5 groups (experiments/paper_table5.py's generator: one target, up to 5 obstacle
+   cubes): a GA search per group with the paper's acceptance; its best design re-checked with
+   the physical checks at payload 0 and 1 kg (how many feasible designs the checks turn
+   infeasible); then a GA search with the physical checks at payload 0 and 1 kg (how many
+   groups stay solvable).
+
+Writes experiments/results/feasibility_bench.json and prints markdown tables.
+
+    python experiments/bench_feasibility.py [--groups 10] [--budget 300]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "experiments"))
+os.environ.setdefault("MODARM_CACHE_DIR", "off")  # compile figures without caches
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+from bench_evaluate import DESIGN6, fk_tasks  # noqa: E402
+from benchutil import machine  # noqa: E402
+from paper_table5 import make_groups  # noqa: E402
+
+from modarm_jax import evaluate, search  # noqa: E402
+from modarm_jax.design_search.driver import SEARCH_IK  # noqa: E402
+from modarm_jax.design_search.scorer import _reach_batch, make_scorer  # noqa: E402
+from modarm_jax.design_search.space import random_design  # noqa: E402
+from modarm_jax.ik import with_constraints  # noqa: E402
+from modarm_jax.library import default_library_path, load_library  # noqa: E402
+from modarm_jax.objective import NMAX  # noqa: E402
+from modarm_jax.tasks import load_tasks, pad_boxes  # noqa: E402
+
+ACCEPTANCE = ("paper", "physical")
+
+
+def _median_s(fn, repeats: int = 5) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def ik_path(lib, n: int = 8192) -> dict:
+    """evaluate() on n FK targets of DESIGN6 under each acceptance."""
+    d, tasks = fk_tasks(lib, DESIGN6, n, 0, 0.01)
+    key = jax.random.PRNGKey(0)
+    out = {}
+    for c in ACCEPTANCE:
+        t0 = time.perf_counter()
+        ev = evaluate(lib, d, tasks, key=key, constraints=c)
+        first = time.perf_counter() - t0
+        med = _median_s(lambda c=c: evaluate(lib, d, tasks, key=key, constraints=c))
+        out[c] = {
+            "first_call_s": first,
+            "median_s": med,
+            "targets_per_s": n / med,
+            "reached_share": float(ev.reached.mean()),
+        }
+    out["throughput_cost"] = 1 - out["physical"]["targets_per_s"] / out["paper"]["targets_per_s"]
+    return out
+
+
+def scorer_path(lib) -> dict:
+    """One reach_batch call of 64 random designs on the demo tasks under each acceptance."""
+    tasks = pad_boxes(load_tasks(ROOT / "experiments" / "tasks" / "demo_tasks.json"))
+    rng = np.random.default_rng(0)
+    designs = [random_design(rng, lib, 15) for _ in range(64)]
+    out = {}
+    for c in ACCEPTANCE:
+        cfg = with_constraints(SEARCH_IK, c)
+        sc = make_scorer(lib, tasks, cfg, jax.random.PRNGKey(0), 0.1, 0.1, (64,), 10_000)
+        idx = np.full((64, NMAX), -1, np.int32)
+        for i, d in enumerate(designs):
+            idx[i, : len(d)] = [sc.index[x] for x in d]
+
+        def call(sc=sc, idx=idx):
+            return jax.block_until_ready(_reach_batch(sc, idx, sc.next_key()))
+
+        t0 = time.perf_counter()
+        r = call()
+        first = time.perf_counter() - t0
+        out[c] = {
+            "first_call_s": first,
+            "median_ms": 1e3 * _median_s(call),
+            "design_task_pairs_reached": int(np.asarray(r.reached)[:, : len(tasks)].sum()),
+        }
+    out["slowdown"] = out["physical"]["median_ms"] / out["paper"]["median_ms"]
+    return out
+
+
+def table5_groups(lib, groups: int, budget: int) -> dict:
+    """Per group: the paper-acceptance GA design and its physical re-check (payload 0, 1 kg),
+    and GA searches with the physical checks (payload 0, 1 kg)."""
+    rows = []
+    for g, tasks in enumerate(make_groups(groups, seed=0)):
+        key = 1000 + g
+        paper = search(tasks, lib, method="ga", budget=budget, key=key, progress=False,
+                       constraints="paper")  # fmt: skip
+        row = {"group": g, "paper": bool(paper.feasible), "paper_design": list(paper.design)}
+        for pay in (0.0, 1.0):
+            t = tasks.replace(payload=np.full(len(tasks), pay))
+            ev = evaluate(lib, paper.design, t, key=jax.random.PRNGKey(key))
+            row[f"paper_design_physical_{pay:g}kg"] = bool(ev.reached.all())
+            phys = search(t, lib, method="ga", budget=budget, key=key, progress=False)
+            row[f"physical_search_{pay:g}kg"] = bool(phys.feasible)
+        rows.append(row)
+        print(row, flush=True)
+    count = {k: sum(r[k] for r in rows) for k in rows[0] if k not in ("group", "paper_design")}
+    return {"groups": groups, "budget": budget, "feasible_counts": count, "rows": rows}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--groups", type=int, default=10)
+    ap.add_argument("--budget", type=int, default=300)
+    ap.add_argument("--out", default=str(ROOT / "experiments" / "results" / "feasibility_bench.json"))
+    args = ap.parse_args()
+    lib = load_library(default_library_path())
+    result = {
+        "command": f"python experiments/bench_feasibility.py --groups {args.groups} "
+        f"--budget {args.budget}",
+        "machine": machine(),
+        "load_average_1_5_15": os.getloadavg(),
+        "ik_path": ik_path(lib),
+        "scorer_path": scorer_path(lib),
+        "table5_groups": table5_groups(lib, args.groups, args.budget),
+    }
+    Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
+    ik, sc, t5 = result["ik_path"], result["scorer_path"], result["table5_groups"]
+    print(f"wrote {args.out}\n")
+    print("| path | paper | physical | cost |\n|---|---|---|---|")
+    print(f"| evaluate, 8192 FK targets [targets/s] | {ik['paper']['targets_per_s']:,.0f} | "
+          f"{ik['physical']['targets_per_s']:,.0f} | {100 * ik['throughput_cost']:.0f}% |")  # fmt: skip
+    print(f"| evaluate reached share | {100 * ik['paper']['reached_share']:.1f}% | "
+          f"{100 * ik['physical']['reached_share']:.1f}% | |")  # fmt: skip
+    print(f"| reach_batch, 64 designs x demo tasks [ms] | {sc['paper']['median_ms']:.0f} | "
+          f"{sc['physical']['median_ms']:.0f} | {sc['slowdown']:.1f}x |")  # fmt: skip
+    print(f"| reach_batch first call (compile) [s] | {sc['paper']['first_call_s']:.1f} | "
+          f"{sc['physical']['first_call_s']:.1f} | |")  # fmt: skip
+    print(f"\nTable 5 groups ({t5['groups']}, GA budget {t5['budget']}): {t5['feasible_counts']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
