@@ -41,9 +41,10 @@ from modarm_jax import evaluate, search  # noqa: E402
 from modarm_jax.design_search.driver import SEARCH_IK  # noqa: E402
 from modarm_jax.design_search.scorer import _reach_batch, make_scorer  # noqa: E402
 from modarm_jax.design_search.space import random_design  # noqa: E402
-from modarm_jax.ik import with_constraints  # noqa: E402
+from modarm_jax.ik import IKConfig, with_constraints  # noqa: E402
 from modarm_jax.library import default_library_path, load_library  # noqa: E402
 from modarm_jax.objective import NMAX  # noqa: E402
+from modarm_jax.reach import DEFAULT_IK  # noqa: E402
 from modarm_jax.tasks import load_tasks, pad_boxes  # noqa: E402
 
 ACCEPTANCE = ("paper", "physical")
@@ -59,22 +60,38 @@ def _median_s(fn, repeats: int = 5) -> float:
 
 
 def ik_path(lib, n: int = 8192) -> dict:
-    """evaluate() on n FK targets of DESIGN6 under each acceptance."""
+    """evaluate() on n FK targets of DESIGN6 under each acceptance: with the default solver
+    (its second stage re-solves every target the checks reject), and with the first stage
+    alone (the same work per target: the checks' own cost)."""
     d, tasks = fk_tasks(lib, DESIGN6, n, 0, 0.01)
     key = jax.random.PRNGKey(0)
-    out = {}
-    for c in ACCEPTANCE:
-        t0 = time.perf_counter()
-        ev = evaluate(lib, d, tasks, key=key, constraints=c)
-        first = time.perf_counter() - t0
-        med = _median_s(lambda c=c: evaluate(lib, d, tasks, key=key, constraints=c))
-        out[c] = {
-            "first_call_s": first,
-            "median_s": med,
-            "targets_per_s": n / med,
-            "reached_share": float(ev.reached.mean()),
-        }
-    out["throughput_cost"] = 1 - out["physical"]["targets_per_s"] / out["paper"]["targets_per_s"]
+    out: dict = {}
+    for label, cfg in (("default", DEFAULT_IK), ("stage1", IKConfig(stage2_restarts=0))):
+        rows = {}
+        for c in ACCEPTANCE:
+            t0 = time.perf_counter()
+            ev = evaluate(lib, d, tasks, key=key, ik_config=cfg, constraints=c)
+            first = time.perf_counter() - t0
+            med = _median_s(
+                lambda c=c, cfg=cfg: evaluate(lib, d, tasks, key=key, ik_config=cfg, constraints=c)
+            )
+            met = (ev.pos_err <= 0.01) & (ev.dir_err <= 0.01) & ev.within_limits
+            rows[c] = {
+                "first_call_s": first,
+                "median_s": med,
+                "targets_per_s": n / med,
+                "reached_share": float(ev.reached.mean()),
+                "pose_met_share": float(met.mean()),
+            }
+            if c == "physical":
+                rows[c]["self_collision_free_share_of_met"] = float(
+                    ev.self_collision_free[met].mean()
+                )
+                rows[c]["torque_ok_share_of_met"] = float(ev.torque_ok[met].mean())
+        rows["throughput_cost"] = (
+            1 - rows["physical"]["targets_per_s"] / rows["paper"]["targets_per_s"]
+        )
+        out[label] = rows
     return out
 
 
@@ -131,7 +148,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--groups", type=int, default=10)
     ap.add_argument("--budget", type=int, default=300)
-    ap.add_argument("--out", default=str(ROOT / "experiments" / "results" / "feasibility_bench.json"))
+    ap.add_argument(
+        "--out", default=str(ROOT / "experiments" / "results" / "feasibility_bench.json")
+    )
     args = ap.parse_args()
     lib = load_library(default_library_path())
     result = {
@@ -147,10 +166,12 @@ def main() -> int:
     ik, sc, t5 = result["ik_path"], result["scorer_path"], result["table5_groups"]
     print(f"wrote {args.out}\n")
     print("| path | paper | physical | cost |\n|---|---|---|---|")
-    print(f"| evaluate, 8192 FK targets [targets/s] | {ik['paper']['targets_per_s']:,.0f} | "
-          f"{ik['physical']['targets_per_s']:,.0f} | {100 * ik['throughput_cost']:.0f}% |")  # fmt: skip
-    print(f"| evaluate reached share | {100 * ik['paper']['reached_share']:.1f}% | "
-          f"{100 * ik['physical']['reached_share']:.1f}% | |")  # fmt: skip
+    for label, r in ik.items():
+        print(f"| evaluate ({label}), 8192 FK targets [targets/s] | "
+              f"{r['paper']['targets_per_s']:,.0f} | {r['physical']['targets_per_s']:,.0f} | "
+              f"{100 * r['throughput_cost']:.0f}% |")  # fmt: skip
+        print(f"| evaluate ({label}) reached share | {100 * r['paper']['reached_share']:.1f}% | "
+              f"{100 * r['physical']['reached_share']:.1f}% | |")  # fmt: skip
     print(f"| reach_batch, 64 designs x demo tasks [ms] | {sc['paper']['median_ms']:.0f} | "
           f"{sc['physical']['median_ms']:.0f} | {sc['slowdown']:.1f}x |")  # fmt: skip
     print(f"| reach_batch first call (compile) [s] | {sc['paper']['first_call_s']:.1f} | "

@@ -28,6 +28,7 @@ from modarm_jax.kinematics.tables import (
     compact_chain,
     design_indices,
     module_tables,
+    pack_spheres,
 )
 
 __all__ = [
@@ -55,6 +56,7 @@ __all__ = [
     "rpy_from_matrix",
     "ModuleTables",
     "module_tables",
+    "pack_spheres",
     "assemble_chain",
     "design_indices",
     "compact_chain",

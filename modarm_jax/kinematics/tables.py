@@ -22,7 +22,14 @@ from modarm_jax.kinematics.geometry import covering_spheres, mjcf_size
 from modarm_jax.library import Library
 from modarm_jax.objective import NMAX
 
-__all__ = ["ModuleTables", "module_tables", "assemble_chain", "design_indices", "compact_chain"]
+__all__ = [
+    "ModuleTables",
+    "module_tables",
+    "assemble_chain",
+    "design_indices",
+    "compact_chain",
+    "pack_spheres",
+]
 
 
 @struct.dataclass
@@ -271,3 +278,17 @@ def compact_chain(chain: Chain, num_slots: int) -> Chain:
         slot_mass=jax.ops.segment_sum(chain.slot_mass, into, S + 1),
         slot_moment=jax.ops.segment_sum(moment, into, S + 1),
     )
+
+
+def pack_spheres(chain: Chain, num_spheres: int) -> tuple[Chain, jax.Array]:
+    """One chain with its spheres in use (radius > 0) moved to the front, in order, and the
+    sphere arrays cut to num_spheres; and whether all of them fit (jittable)."""
+    used = chain.sphere_radius > 0
+    order = jnp.argsort(~used, stable=True)[:num_spheres]
+    packed = chain.replace(
+        sphere_pos=chain.sphere_pos[order],
+        sphere_radius=chain.sphere_radius[order],
+        sphere_slot=chain.sphere_slot[order],
+        sphere_module=chain.sphere_module[order],
+    )
+    return packed, jnp.sum(used) <= num_spheres

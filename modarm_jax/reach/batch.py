@@ -22,6 +22,7 @@ from modarm_jax.kinematics import (
     ModuleTables,
     assemble_chain,
     compact_chain,
+    pack_spheres,
 )
 from modarm_jax.tasks import CELL, GRID_SHAPE, TASK_SPACE_LO, inside_boxes
 
@@ -75,6 +76,23 @@ def search_slots(tables: ModuleTables, max_modules: int = objective.NMAX) -> int
     return SMALL_SLOTS if most <= SMALL_SLOTS else NUM_SLOTS
 
 
+SELF_SPHERES = 256  # sphere arrays of a device-assembled chain under the self-collision check
+
+
+def checked_chain(tables: ModuleTables, modules: jax.Array, num_slots: int, config: IKConfig):
+    """(chain, fits) of one design (modules [Nmax]) for the solver: slotted_chain, and under
+    the self-collision check (whose cost grows with the square of the sphere count) its
+    spheres packed into SELF_SPHERES (all random 15-module designs of the bundled library need
+    at most 173); fits: the design's joints fit the slots and its spheres the arrays (a design
+    that does not fit is reported unreached). Jittable."""
+    chain = slotted_chain(tables, modules, num_slots)
+    fits = design_joints(tables, modules) <= num_slots
+    if config.self_collision and chain.sphere_radius.shape[-1] > SELF_SPHERES:
+        chain, packed = pack_spheres(chain, SELF_SPHERES)
+        fits &= packed
+    return chain, fits
+
+
 def slotted_chain(tables: ModuleTables, modules: jax.Array, num_slots: int):
     """The chain of one design (modules [Nmax]) on num_slots joint slots: compacted
     (kinematics.compact_chain) when its module slots Nmax * J are more; jittable."""
@@ -104,8 +122,9 @@ def reach_batch(
     num_slots: joint slots of the solver (search_slots); a design with more joints is
     reported unreached."""
     D, T = modules.shape[0], target_pos.shape[0]
-    chains = jax.vmap(slotted_chain, in_axes=(None, 0, None))(tables, modules, num_slots)
-    fits = jax.vmap(design_joints, in_axes=(None, 0))(tables, modules) <= num_slots
+    chains, fits = jax.vmap(checked_chain, in_axes=(None, 0, None, None))(
+        tables, modules, num_slots, config
+    )
     d_idx = jnp.repeat(jnp.arange(D), T)
     t_idx = jnp.tile(jnp.arange(T), D)
     lane_chain = jax.tree.map(lambda x: x[d_idx], chains)
@@ -141,10 +160,9 @@ def make_reach_fn(tables: ModuleTables, config: IKConfig = IKConfig(restarts=4))
     S = search_slots(tables)
 
     def reach_fn(key, modules, target_pos, target_dir, occupancy, params) -> jax.Array:
-        chain = slotted_chain(tables, modules, S)
+        chain, fits = checked_chain(tables, modules, S, config)
         prm = IKParams(eps_p=params.eps_p, eps_n=params.eps_n)
         res = solve(chain, target_pos[None], target_dir[None], key, Grid(occupancy), config, prm)
-        fits = design_joints(tables, modules) <= S
         return res.reached[0] & ~_target_blocked(target_pos, occupancy) & fits
 
     return reach_fn
@@ -160,8 +178,9 @@ def make_reach_batch_fn(tables: ModuleTables, config: IKConfig = IKConfig(restar
     S = search_slots(tables)
 
     def reach_batch_fn(keys, modules, target_pos, target_dir, occupancy, params) -> jax.Array:
-        chains = jax.vmap(slotted_chain, in_axes=(None, 0, None))(tables, modules, S)
-        fits = jax.vmap(design_joints, in_axes=(None, 0))(tables, modules) <= S
+        chains, fits = jax.vmap(checked_chain, in_axes=(None, 0, None, None))(
+            tables, modules, S, config
+        )
         prm = IKParams(eps_p=params.eps_p, eps_n=params.eps_n)
         grid = Grid(occupancy)
         res = solve(chains, target_pos, target_dir, keys, grid, config, prm)
