@@ -93,8 +93,9 @@ def _solve(chain, target_pos, target_dir, key, boxes, config: IKConfig, params, 
     checks = boxes is not None or config.floor or config.self_collision or config.torques
     if checks and 0 < C < R:
         lanes = _collision_candidates(lanes, C, params)
-    feasible = _lanes_feasible(chain, P, lanes[0], boxes, config, params, payload)
-    return _best_restart(*lanes, *feasible, params)
+    free, self_free, ratio = _lanes_feasible(chain, P, lanes[0], boxes, config, params, payload)
+    q_lanes, pos_err, dir_err, within, err = lanes
+    return _best_restart(q_lanes, pos_err, dir_err, within, err, free, self_free, ratio, params)
 
 
 def _lanes_feasible(chain, P, q_lanes, boxes, config: IKConfig, params: IKParams, payload):

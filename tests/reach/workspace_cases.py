@@ -6,7 +6,11 @@ from modarm_jax.ik import IKConfig
 DEMO = ["base_pedestal", "shoulder", "elbow", "link_500", "elbow", "link_350", "wrist", "elbow",
         "gripper"]  # fmt: skip
 CFG = IKConfig(
-    restarts=4, iterations=48, stage2_restarts=4, stage2_iterations=48, self_collision=False,
+    restarts=4,
+    iterations=48,
+    stage2_restarts=4,
+    stage2_iterations=48,
+    self_collision=False,
     torques=False,
 )  # the paper's acceptance: the IK on FK targets
 CHUNK = 64
