@@ -40,13 +40,49 @@ def to_device(x: Any, dtype: Any = None) -> Any:
     return jax.device_put(np.asarray(x, dtype))
 
 
-def read_json(path: str | Path, error: type[ModarmError], prefix: str = "") -> Any:
-    """Parse a user's JSON file; an unreadable file or broken JSON raises `error` naming it."""
+MAX_INPUT_BYTES = 256 << 20  # the largest input file (task, design, library, grid) read
+
+
+def read_input_bytes(path: str | Path, error: type[ModarmError], prefix: str = "") -> bytes:
+    """The bytes of a user's input file; `error` naming it when it is missing, a directory, not
+    a regular file (a FIFO or a device would block or never end), larger than
+    MAX_INPUT_BYTES, or unreadable."""
+    import stat
+
     path = Path(path)
     try:
-        return json.loads(path.read_text())
+        st = path.stat()
     except OSError as e:
         raise error(f"{prefix}{path}: cannot read ({e})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise error(f"{prefix}{path}: is a directory, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        raise error(f"{prefix}{path}: not a regular file")
+    if st.st_size > MAX_INPUT_BYTES:
+        raise error(f"{prefix}{path}: {st.st_size} bytes, more than {MAX_INPUT_BYTES} allowed")
+    try:
+        return path.read_bytes()
+    except OSError as e:
+        raise error(f"{prefix}{path}: cannot read ({e})") from None
+
+
+def read_input_text(path: str | Path, error: type[ModarmError], prefix: str = "") -> str:
+    """read_input_bytes decoded as UTF-8 (a BOM is dropped); `error` naming the file and the
+    first byte that is not UTF-8."""
+    data = read_input_bytes(path, error, prefix)
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise error(
+            f"{prefix}{path}: not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start})"
+        ) from None
+
+
+def read_json(path: str | Path, error: type[ModarmError], prefix: str = "") -> Any:
+    """Parse a user's JSON file (read_input_text); broken JSON raises `error` naming it."""
+    text = read_input_text(path, error, prefix)
+    try:
+        return json.loads(text)
     except json.JSONDecodeError as e:
         raise error(f"{prefix}{path}: broken JSON ({e})") from None
 

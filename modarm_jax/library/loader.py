@@ -6,7 +6,6 @@ Optional connector rules in `library.json` restrict which module may follow whic
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -197,10 +196,7 @@ def load_library(path: str | Path = "library") -> Library:
     settings: dict = {}
     manifest = path / "library.json"
     if manifest.exists():
-        try:
-            settings = json.loads(manifest.read_text())
-        except json.JSONDecodeError as e:
-            raise LibraryError(f"{manifest}: broken JSON ({e})") from None
+        settings = read_json(manifest, LibraryError)
         if not isinstance(settings, dict):
             raise LibraryError(
                 f"{manifest}: must hold a JSON object, got {type(settings).__name__}"

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from modarm_jax.errors import LibraryError
+from modarm_jax.host import read_input_bytes
 from modarm_jax.library.modules import (
     IN_LINK,
     OUT_LINK,
@@ -74,10 +75,7 @@ def load_module(path: str | Path, max_joints: int = 1) -> Module:
     """Load one module URDF and check the interface convention; raises LibraryError. A module
     parsed before from the same bytes comes from the parse cache (library/parse_cache.py)."""
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise _err(path, "file", f"cannot read ({e})") from None
+    data = read_input_bytes(path, LibraryError)
     module = cached_module(data, max_joints, path)
     if module is None:
         module = _parse_module(path, max_joints)

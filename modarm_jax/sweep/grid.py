@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from modarm_jax.errors import ModarmError
+from modarm_jax.host import read_input_text
 from modarm_jax.rl import PRESETS, EnvParams, HParams, TrainConfig, hparams_for_tasks
 from modarm_jax.rl import dqn as dqn
 from modarm_jax.tasks import load_tasks
@@ -154,10 +155,9 @@ def apply_values(config: TrainConfig, hp: HParams, values: dict) -> tuple[TrainC
 
 def _read_grid_file(file: Path) -> dict:
     """The parsed TOML, with no unknown top-level key."""
+    text = read_input_text(file, SweepError)
     try:
-        data = tomllib.loads(file.read_text())
-    except OSError as e:
-        raise SweepError(f"{file}: cannot read the grid file ({e})") from None
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SweepError(f"{file}: not valid TOML ({e})") from None
     _known(file, "", data, _TOP_KEYS)
