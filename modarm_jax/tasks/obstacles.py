@@ -59,6 +59,27 @@ def tasks_occupancy(tasks: Tasks) -> np.ndarray:
     return np.any(over & m[:, :, None, None, None], axis=1)
 
 
+def _grid_like(spec) -> bool:
+    """A nested list of the occupancy grid's shape (8 x 8 x 4)."""
+    try:
+        return np.asarray(spec, dtype=object).shape == GRID_SHAPE
+    except ValueError:
+        return False
+
+
+def _grid_boxes(spec, field: str) -> np.ndarray:
+    """The occupied cells of an occupancy grid [8, 8, 4] of 0/1 (or booleans) as boxes."""
+    try:
+        arr = np.asarray(spec)
+    except ValueError:
+        arr = np.asarray(spec, dtype=object)
+    if arr.shape != GRID_SHAPE or arr.dtype == object:
+        raise TaskError(f"{field}: expected an occupancy grid of shape {GRID_SHAPE} of 0/1 values")
+    if arr.dtype != bool and not np.all(np.isin(arr, (0, 1))):
+        raise TaskError(f"{field}: occupancy grid must hold 0/1 values")
+    return grid_to_boxes(arr.astype(bool))
+
+
 def _cubes_to_boxes(centres: np.ndarray, edge: float) -> np.ndarray:
     c = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
     return np.stack([c - edge / 2, c + edge / 2], axis=1)
@@ -67,6 +88,13 @@ def _cubes_to_boxes(centres: np.ndarray, edge: float) -> np.ndarray:
 def _boxes_of(spec, field: str, edge: float = CELL) -> np.ndarray:
     """Obstacles of one task: None, cube centres [K, 3], an occupancy grid [8, 8, 4], or a dict
     {"cubes": [[x, y, z], ...], "edge": e} / {"grid": [...]} / {"boxes": [[lo, hi], ...]}."""
+    if (
+        isinstance(edge, bool)
+        or not isinstance(edge, int | float)
+        or not np.isfinite(edge)
+        or edge <= 0
+    ):
+        raise TaskError(f"{field}: edge must be a positive number [m], got {edge!r}")
     if spec is None:
         return np.zeros((0, 2, 3))
     if isinstance(spec, dict):
@@ -75,12 +103,12 @@ def _boxes_of(spec, field: str, edge: float = CELL) -> np.ndarray:
             raise TaskError(f"{field}: unknown keys {sorted(unknown)} (use cubes/edge/grid/boxes)")
         out = []
         e = spec.get("edge", edge)
-        if not isinstance(e, int | float) or not np.isfinite(e) or e <= 0:
+        if isinstance(e, bool) or not isinstance(e, int | float) or not np.isfinite(e) or e <= 0:
             raise TaskError(f"{field}.edge: must be a positive number, got {e!r}")
         if "cubes" in spec:
-            out.append(_boxes_of(np.asarray(spec["cubes"], dtype=np.float64), f"{field}.cubes", e))
+            out.append(_boxes_of(_as_float(spec["cubes"], f"{field}.cubes"), f"{field}.cubes", e))
         if "grid" in spec:
-            out.append(_boxes_of(np.asarray(spec["grid"]), f"{field}.grid"))
+            out.append(_grid_boxes(spec["grid"], f"{field}.grid"))
         if "boxes" in spec:
             b = _as_float(spec["boxes"], f"{field}.boxes")
             if b.ndim != 3 or b.shape[1:] != (2, 3):
@@ -91,11 +119,8 @@ def _boxes_of(spec, field: str, edge: float = CELL) -> np.ndarray:
                 raise TaskError(f"{field}.boxes: every box needs lo < hi, got {b.tolist()}")
             out.append(b)
         return np.concatenate(out) if out else np.zeros((0, 2, 3))
-    arr = np.asarray(spec)
-    if arr.shape == GRID_SHAPE:
-        if arr.dtype != bool and not np.all(np.isin(arr, (0, 1))):
-            raise TaskError(f"{field}: occupancy grid must hold 0/1 values")
-        return grid_to_boxes(arr.astype(bool))
+    if _grid_like(spec):
+        return _grid_boxes(spec, field)
     arr = _as_float(spec, field)
     if arr.size == 0:
         return np.zeros((0, 2, 3))
@@ -107,11 +132,23 @@ def _boxes_of(spec, field: str, edge: float = CELL) -> np.ndarray:
     return _cubes_to_boxes(arr, edge)
 
 
+def _holds_bool(value) -> bool:
+    """Whether a (nested) list, tuple or array holds a boolean where a number belongs."""
+    if isinstance(value, bool | np.bool_):
+        return True
+    if isinstance(value, np.ndarray):
+        return value.dtype == bool
+    return isinstance(value, list | tuple) and any(_holds_bool(v) for v in value)
+
+
 def _as_float(value, field: str) -> np.ndarray:
+    """value as a float64 array: numbers only (no booleans, strings or ragged lists), finite."""
+    if _holds_bool(value):
+        raise TaskError(f"{field}: expected numbers, got a boolean in {value!r}")
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise TaskError(f"{field}: expected numbers, got {value!r}") from None
+        raise TaskError(f"{field}: expected numbers (a regular array), got {value!r}") from None
     if not np.all(np.isfinite(arr)):
         raise TaskError(f"{field}: NaN or infinite value in {arr.tolist()}")
     return arr

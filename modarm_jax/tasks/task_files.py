@@ -57,7 +57,8 @@ def _tasks_from_json(data) -> Tasks:
             except TaskError as e:
                 raise TaskError(f"tasks[{i}].{e}") from None
         for name, val in (("eps_p", eps_p[i]), ("eps_n", eps_n[i])):
-            if not isinstance(val, int | float) or not np.isfinite(val) or val <= 0:
+            bad = isinstance(val, bool) or not isinstance(val, int | float)
+            if bad or not np.isfinite(val) or val <= 0:
                 raise TaskError(f"tasks[{i}].{name}: tolerance must be a number > 0, got {val!r}")
         val = pay[i]
         if isinstance(val, bool) or not isinstance(val, int | float) or not np.isfinite(val):

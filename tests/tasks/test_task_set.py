@@ -48,3 +48,19 @@ def test_make_tasks_shapes_and_obstacle_forms():
 def test_make_tasks_errors(kwargs, pattern):
     with pytest.raises(TaskError, match=pattern):
         make_tasks(**kwargs)
+
+
+@pytest.mark.parametrize(
+    "kwargs, pattern",
+    [
+        ({"obstacles": [[0.5, 0.5, 0.5]], "edge": -0.25}, r"edge must be a positive number \[m\], got -0.25"),
+        ({"obstacles": [[0.5, 0.5, 0.5]], "edge": True}, r"edge must be a positive number"),
+        ({"positions": [[True, 0.0, 0.5]]}, r"positions: expected numbers, got a boolean"),
+        ({"eps_p": "tight"}, r"eps_p: expected numbers"),
+        ({"obstacles": [[0.5, 0.5], [0.5]]}, r"obstacles: expected numbers \(a regular array\)"),
+    ],
+)  # fmt: skip
+def test_make_tasks_refuses_malformed_numbers(kwargs, pattern):
+    args = {"positions": [[0.3, 0.0, 0.5]], "directions": [[0.0, 0.0, 1.0]], **kwargs}
+    with pytest.raises(TaskError, match=pattern):
+        make_tasks(**args)
