@@ -9,6 +9,7 @@ import hashlib
 import json
 import os
 import pickle
+import stat
 import tempfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -47,8 +48,6 @@ def read_input_bytes(path: str | Path, error: type[ModarmError], prefix: str = "
     """The bytes of a user's input file; `error` naming it when it is missing, a directory, not
     a regular file (a FIFO or a device would block or never end), larger than
     MAX_INPUT_BYTES, or unreadable."""
-    import stat
-
     path = Path(path)
     try:
         st = path.stat()

@@ -86,6 +86,8 @@ def format_evaluation(ev, tasks, d: int = 0) -> str:
 
 def evaluation_json(ev, design, tasks) -> dict:
     """The --json document of `modarm check`: the design, its score and every task's answer."""
+    from modarm_jax.design_search.result import physical_fields
+
     return {
         "design": list(design.names),
         "num_joints": design.num_joints,
@@ -99,23 +101,12 @@ def evaluation_json(ev, design, tasks) -> dict:
                 "dir_err": float(ev.dir_err[0, t]),
                 "within_limits": bool(ev.within_limits[0, t]),
                 "collision_free": bool(ev.collision_free[0, t]),
-                **physical_json(ev, 0, t),
+                **physical_fields(ev.self_collision_free, ev.torque_ratio, 0, t),
             }
             for t in range(len(tasks))
         ],
         "constraints": ev.constraints,
     }
-
-
-def physical_json(ev, d: int, t: int) -> dict:
-    """self_collision_free, torque_ok and torque_ratio of design d on task t (those measured)."""
-    out: dict = {}
-    if ev.self_collision_free is not None:
-        out["self_collision_free"] = bool(ev.self_collision_free[d, t])
-    if ev.torque_ratio is not None:
-        r = float(ev.torque_ratio[d, t])
-        out |= {"torque_ok": r <= 1.0, "torque_ratio": r}
-    return out
 
 
 def cmd_check(args) -> int:

@@ -95,16 +95,6 @@ class SearchResult:
     def __str__(self) -> str:
         return _format_result(self)
 
-    def _physical(self, t: int) -> dict:
-        """Task t's self_collision_free, torque_ok and torque_ratio (those measured)."""
-        out: dict = {}
-        if self.self_collision_free is not None:
-            out["self_collision_free"] = bool(self.self_collision_free[t])
-        if self.torque_ratio is not None:
-            r = float(self.torque_ratio[t])
-            out |= {"torque_ok": r <= 1.0, "torque_ratio": r}
-        return out
-
     def to_json(self) -> dict:
         fail = {f.task: f for f in self.failures}
         return {
@@ -136,7 +126,7 @@ class SearchResult:
                     "dir_err": float(self.dir_err[t]),
                     "within_limits": bool(self.within_limits[t]),
                     "collision_free": bool(self.collision_free[t]),
-                    **self._physical(t),
+                    **physical_fields(self.self_collision_free, self.torque_ratio, t),
                     "failure": None
                     if t not in fail
                     else {"reason": fail[t].reason, "detail": fail[t].detail},
@@ -149,6 +139,18 @@ class SearchResult:
 
 
 # ------------------------------------------------------------------------------ formatting
+
+
+def physical_fields(self_free, torque_ratio, *idx) -> dict:
+    """The JSON fields self_collision_free, torque_ok and torque_ratio of one result row
+    (those measured: None arrays are left out)."""
+    out: dict = {}
+    if self_free is not None:
+        out["self_collision_free"] = bool(self_free[idx])
+    if torque_ratio is not None:
+        r = float(torque_ratio[idx])
+        out |= {"torque_ok": r <= 1.0, "torque_ratio": r}
+    return out
 
 
 def physical_cells(self_free, torque_ratio, *idx) -> tuple[str, str]:

@@ -19,6 +19,9 @@ __all__ = [
     "grid_collides",
     "lane_collision_free",
     "lanes_floor_free",
+    "lanes_frames",
+    "lanes_last",
+    "lanes_points",
     "lanes_sphere_centres",
 ]
 
@@ -131,14 +134,35 @@ def lanes_sphere_centres(chain: Chain, P: jax.Array, q_lanes: jax.Array) -> jax.
 def lanes_floor_free(chain: Chain, P: jax.Array, q_lanes: jax.Array) -> jax.Array:
     """[C, B] flags: no sphere moved by a joint (frame >= 1) with its centre below z = 0, for
     joint values q_lanes [C, B, S] of one shared chain (sphere arrays [P]). Lanes stay the last
-    axis and each sphere's frame is one row gather, ~3x faster on CPU than the per-lane
-    centres of lanes_sphere_centres."""
-    Fr = lanes_frames(P, q_lanes)  # [S+1, 12, C, B]
-    G = Fr[chain.sphere_slot]  # [P, 12, C, B]
-    sp = chain.sphere_pos[:, :, None, None]
-    z = G[:, 2] * sp[:, 0] + G[:, 5] * sp[:, 1] + G[:, 8] * sp[:, 2] + G[:, 11]  # [P, C, B]
+    axis and each sphere's frame is one row gather (lanes_points), ~3x faster on CPU than the
+    per-lane centres of lanes_sphere_centres."""
+    z = lanes_points(chain.sphere_pos, chain.sphere_slot, lanes_frames(P, q_lanes))[2]
     moving = ((chain.sphere_slot > 0) & (chain.sphere_radius > 0))[:, None, None]
     return ~jnp.any(moving & (z < 0.0), axis=0)
+
+
+def lanes_last(x: jax.Array, lead: int) -> jax.Array:
+    """A chain field [*lead_shape] (shared) or [B, *lead_shape] (per target) as
+    [*lead_shape, 1, B] or [*lead_shape, 1, 1]: broadcastable against [..., C, B]."""
+    if x.ndim == lead:
+        return x[(...,) + (None, None)]
+    return jnp.moveaxis(x, 0, -1)[..., None, :]
+
+
+def lanes_points(points: jax.Array, slot: jax.Array, Fr: jax.Array) -> tuple[jax.Array, ...]:
+    """Points fixed to frames (points [P,3] in frame slot [P], shared; or [B,P,3] and [B,P]
+    per target) in the world, as three [P, C, B] arrays, from the frames Fr [S+1, 12, C, B]."""
+    if slot.ndim == 1:
+        F = Fr[slot]  # [P, 12, C, B]: one row gather per point
+    else:
+        C = Fr.shape[2]
+        idx = jnp.broadcast_to(slot.T[:, None, None, :], (slot.shape[1], 12, C, slot.shape[0]))
+        F = jnp.take_along_axis(Fr, idx, axis=0)
+    p = lanes_last(points, 2)  # [P, 3, 1, B|1]
+    return tuple(
+        F[:, i] * p[:, 0] + F[:, 3 + i] * p[:, 1] + F[:, 6 + i] * p[:, 2] + F[:, 9 + i]
+        for i in range(3)
+    )
 
 
 def lanes_frames(P: jax.Array, q_lanes: jax.Array) -> jax.Array:

@@ -27,7 +27,8 @@ class IKConfig:
     self_collision: a solution must not self-collide (ik.feasibility: spheres of modules two or
     more positions apart, IKParams.self_margin). torques: the static torque of every joint,
     holding the arm and the payload still, must be within its effort limit. Both are checked on
-    the collision candidates; False for both is the paper's acceptance (PAPER_CHECKS).
+    the collision candidates; False for both is the paper's acceptance
+    (with_constraints(config, "paper")).
     """
 
     iterations: int = 96

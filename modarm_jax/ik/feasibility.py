@@ -20,7 +20,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from modarm_jax.ik.collision import lanes_frames
+from modarm_jax.ik.collision import lanes_frames, lanes_last, lanes_points
 from modarm_jax.kinematics import Chain
 
 __all__ = [
@@ -33,42 +33,18 @@ __all__ = [
 GRAVITY = 9.81  # [m/s^2], along -z
 
 
-def _lanes_last(x: jax.Array, lead: int) -> jax.Array:
-    """A chain field [*lead_shape] (shared) or [B, *lead_shape] (per target) as
-    [*lead_shape, 1, B] or [*lead_shape, 1, 1]: broadcastable against [..., C, B]."""
-    if x.ndim == lead:
-        return x[(...,) + (None, None)]
-    return jnp.moveaxis(x, 0, -1)[..., None, :]
-
-
-def _lanes_points(points: jax.Array, slot: jax.Array, Fr: jax.Array) -> tuple[jax.Array, ...]:
-    """Points fixed to frames (points [P,3] in frame slot [P], shared; or [B,P,3] and [B,P]
-    per target) in the world, as three [P, C, B] arrays, from the frames Fr [S+1, 12, C, B]."""
-    if slot.ndim == 1:
-        F = Fr[slot]  # [P, 12, C, B]: one row gather per point
-    else:
-        C = Fr.shape[2]
-        idx = jnp.broadcast_to(slot.T[:, None, None, :], (slot.shape[1], 12, C, slot.shape[0]))
-        F = jnp.take_along_axis(Fr, idx, axis=0)
-    p = _lanes_last(points, 2)  # [P, 3, 1, B|1]
-    return tuple(
-        F[:, i] * p[:, 0] + F[:, 3 + i] * p[:, 1] + F[:, 6 + i] * p[:, 2] + F[:, 9 + i]
-        for i in range(3)
-    )
-
-
 def lanes_self_free(chain: Chain, P: jax.Array, q_lanes: jax.Array, margin) -> jax.Array:
     """[C, B] flags: no checked pair of spheres (see the module docstring) closer than
     r_a + r_b + margin [m]. All pairs (a, a + s mod P) for s = 1 .. P/2, one shift per loop
     step, so the program stays small whatever P."""
     C, B = q_lanes.shape[:2]
     slot = chain.sphere_slot
-    x, y, z = _lanes_points(chain.sphere_pos, slot, lanes_frames(P, q_lanes))  # [P, C, B]
+    x, y, z = lanes_points(chain.sphere_pos, slot, lanes_frames(P, q_lanes))  # [P, C, B]
     zero = jnp.zeros((1, B if slot.ndim == 2 else 1, q_lanes.shape[-1]), x.dtype)
-    x0, y0, z0 = _lanes_points(chain.sphere_pos, slot, lanes_frames(P, zero))  # zero pose
-    rad = _lanes_last(chain.sphere_radius, 1) + 0.5 * margin  # [P, 1, B|1]
-    mod = _lanes_last(chain.sphere_module, 1)
-    slot = _lanes_last(slot, 1)
+    x0, y0, z0 = lanes_points(chain.sphere_pos, slot, lanes_frames(P, zero))  # zero pose
+    rad = lanes_last(chain.sphere_radius, 1) + 0.5 * margin  # [P, 1, B|1]
+    mod = lanes_last(chain.sphere_module, 1)
+    slot = lanes_last(slot, 1)
     n = x.shape[0]
     doubled = tuple(jnp.concatenate([f, f]) for f in (x, y, z, x0, y0, z0, rad, mod, slot))
 
@@ -91,14 +67,14 @@ def lanes_holding_torques(chain: Chain, P: jax.Array, q_lanes: jax.Array, payloa
     (scalar or [B]) at the tool point still at q_lanes [C, B, S] (MuJoCo's qfrc_bias at zero
     velocity; 0 for empty slots)."""
     Fr = lanes_frames(P, q_lanes)  # [S+1, 12, C, B]
-    m = _lanes_last(chain.slot_mass, 1)  # [S+1, 1, B|1]
-    s = _lanes_last(chain.slot_moment, 2)  # [S+1, 3, 1, B|1]
+    m = lanes_last(chain.slot_mass, 1)  # [S+1, 1, B|1]
+    s = lanes_last(chain.slot_moment, 2)  # [S+1, 3, 1, B|1]
     # world moments of each frame's masses (x and y only: gravity is along z)
     w = [
         Fr[:, i] * s[:, 0] + Fr[:, 3 + i] * s[:, 1] + Fr[:, 6 + i] * s[:, 2] + m * Fr[:, 9 + i]
         for i in range(2)
     ]
-    tool = _lanes_last(chain.tool_pos, 1)  # [3, 1, B|1]
+    tool = lanes_last(chain.tool_pos, 1)  # [3, 1, B|1]
     last = Fr[-1]
     pay = jnp.asarray(payload, jnp.float32)
     pay = pay if pay.ndim == 0 else pay[None, :]
@@ -119,5 +95,5 @@ def lanes_holding_torques(chain: Chain, P: jax.Array, q_lanes: jax.Array, payloa
 def lanes_torque_ratio(chain: Chain, P: jax.Array, q_lanes: jax.Array, payload=0.0) -> jax.Array:
     """[C, B]: the largest |holding torque| / effort over the joints (0 without efforts)."""
     tau = lanes_holding_torques(chain, P, q_lanes, payload)
-    effort = _lanes_last(chain.effort, 1)  # [S, 1, B|1]
+    effort = lanes_last(chain.effort, 1)  # [S, 1, B|1]
     return jnp.max(jnp.abs(tau) / effort, axis=0, initial=0.0)

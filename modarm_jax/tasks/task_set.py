@@ -98,11 +98,7 @@ MAX_PAYLOAD = 100.0  # [kg]: larger payloads are refused as input errors
 
 def _payloads(payload, T: int) -> np.ndarray:
     """Payloads [T] [kg]: one number for every task or one per task, each in 0..MAX_PAYLOAD."""
-    if isinstance(payload, bool) or (
-        isinstance(payload, list | tuple) and any(isinstance(v, bool) for v in payload)
-    ):
-        raise TaskError(f"payload: expected a mass in kg, got {payload!r}")
-    arr = _as_float(payload, "payload")
+    arr = _as_float(payload, "payload")  # numbers only, finite
     if arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != T):
         raise TaskError(
             f"payload: expected one number or {T} (one per task), got shape {arr.shape}"
