@@ -22,6 +22,7 @@ from modarm_jax.ik.collision import (
     Grid,
     free_given_centres,
     lanes_floor_free,
+    lanes_frames,
     lanes_sphere_centres,
 )
 from modarm_jax.ik.config import Boxes, IKConfig, IKParams, IKResult
@@ -103,12 +104,13 @@ def _lanes_feasible(chain, P, q_lanes, boxes, config: IKConfig, params: IKParams
     checks the config leaves out pass (True, True, 0)."""
     R, B = q_lanes.shape[:2]
     free = _lanes_free(chain, P, q_lanes, boxes, config.floor)
+    Fr = lanes_frames(P, q_lanes) if config.self_collision and config.torques else None
     self_free = jnp.ones((R, B), bool)
     if config.self_collision:
-        self_free = lanes_self_free(chain, P, q_lanes, params.self_margin)
+        self_free = lanes_self_free(chain, P, q_lanes, params.self_margin, Fr)
     ratio = jnp.zeros((R, B), jnp.float32)
     if config.torques:
-        ratio = lanes_torque_ratio(chain, P, q_lanes, payload)
+        ratio = lanes_torque_ratio(chain, P, q_lanes, payload, Fr)
     return free, self_free, ratio
 
 

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from modarm_jax.ik.collision import lanes_frames, lanes_last, lanes_points
-from modarm_jax.kinematics import Chain
+from modarm_jax.kinematics import Chain, pair_rule
 
 __all__ = [
     "GRAVITY",
@@ -33,40 +33,72 @@ __all__ = [
 GRAVITY = 9.81  # [m/s^2], along -z
 
 
-def lanes_self_free(chain: Chain, P: jax.Array, q_lanes: jax.Array, margin) -> jax.Array:
+def lanes_self_free(
+    chain: Chain, P: jax.Array, q_lanes: jax.Array, margin, Fr: jax.Array | None = None
+) -> jax.Array:
     """[C, B] flags: no checked pair of spheres (see the module docstring) closer than
-    r_a + r_b + margin [m]. All pairs (a, a + s mod P) for s = 1 .. P/2, one shift per loop
-    step, so the program stays small whatever P."""
+    r_a + r_b + margin [m]. A shared chain with a pair list (kinematics.with_self_pairs) tests
+    its pairs, _PAIR_CHUNK at a time; otherwise all pairs (a, a + s mod P) for s = 1 .. P/2,
+    one shift per loop step. Either way the program stays small whatever P."""
     C, B = q_lanes.shape[:2]
     slot = chain.sphere_slot
-    x, y, z = lanes_points(chain.sphere_pos, slot, lanes_frames(P, q_lanes))  # [P, C, B]
+    Fr = lanes_frames(P, q_lanes) if Fr is None else Fr
+    x, y, z = lanes_points(chain.sphere_pos, slot, Fr)  # [P, C, B]
     zero = jnp.zeros((1, B if slot.ndim == 2 else 1, q_lanes.shape[-1]), x.dtype)
     x0, y0, z0 = lanes_points(chain.sphere_pos, slot, lanes_frames(P, zero))  # zero pose
-    rad = lanes_last(chain.sphere_radius, 1) + 0.5 * margin  # [P, 1, B|1]
+    r = lanes_last(chain.sphere_radius, 1)  # [P, 1, B|1]
+    rad = r + 0.5 * margin
+    if chain.sphere_pairs is not None:
+        return ~_listed_hits(chain.sphere_pairs, (x, y, z), (x0, y0, z0), rad)
     mod = lanes_last(chain.sphere_module, 1)
     slot = lanes_last(slot, 1)
     n = x.shape[0]
-    doubled = tuple(jnp.concatenate([f, f]) for f in (x, y, z, x0, y0, z0, rad, mod, slot))
+    doubled = tuple(jnp.concatenate([f, f]) for f in (x, y, z, x0, y0, z0, r, rad, mod, slot))
 
     def shift(s, hit):
-        xs, ys, zs, xs0, ys0, zs0, rs, ms, ss = (
+        xs, ys, zs, xs0, ys0, zs0, r_s, rs, ms, ss = (
             jax.lax.dynamic_slice_in_dim(f, s, n, 0) for f in doubled
         )
         reach2 = (rad + rs) ** 2
         apart0 = (x0 - xs0) ** 2 + (y0 - ys0) ** 2 + (z0 - zs0) ** 2 >= reach2
-        checked = (rad > 0) & (rs > 0) & (jnp.abs(mod - ms) >= 2) & (slot != ss) & apart0
+        checked = pair_rule(mod, ms, slot, ss, r, r_s) & apart0
         d2 = (x - xs) ** 2 + (y - ys) ** 2 + (z - zs) ** 2
         return hit | jnp.any(checked & (d2 < reach2), axis=0)
 
-    hit = jax.lax.fori_loop(1, n // 2 + 1, shift, jnp.zeros((C, B), bool))
-    return ~hit
+    return ~jax.lax.fori_loop(1, n // 2 + 1, shift, jnp.zeros((C, B), bool))
 
 
-def lanes_holding_torques(chain: Chain, P: jax.Array, q_lanes: jax.Array, payload=0.0) -> jax.Array:
+_PAIR_CHUNK = 512  # listed pairs tested per loop step
+
+
+def _listed_hits(pairs: jax.Array, at_q: tuple, at_zero: tuple, rad: jax.Array) -> jax.Array:
+    """[C, B]: any listed pair (a, b) (pairs [K, 2]; (0, 0) pads) of one shared chain's spheres
+    (centres at_q: three [P, C, B], at_zero: three [P, 1, 1]; radii rad [P, 1, 1]) apart in the
+    zero pose and closer than their radii at q."""
+    x, y, z = at_q
+    C, B = x.shape[1:]
+    chunk = min(_PAIR_CHUNK, pairs.shape[0])
+    pairs = jnp.asarray(pairs, jnp.int32)
+
+    def block(i, hit):
+        ab = jax.lax.dynamic_slice_in_dim(pairs, i * chunk, chunk, 0)
+        a, b = ab[:, 0], ab[:, 1]
+        reach2 = (rad[a] + rad[b]) ** 2  # [chunk, 1, 1]
+        d0 = sum((f[a] - f[b]) ** 2 for f in at_zero)
+        live = (a != b)[:, None, None] & (d0 >= reach2)
+        d2 = sum((f[a] - f[b]) ** 2 for f in at_q)
+        return hit | jnp.any(live & (d2 < reach2), axis=0)
+
+    return jax.lax.fori_loop(0, pairs.shape[0] // chunk, block, jnp.zeros((C, B), bool))
+
+
+def lanes_holding_torques(
+    chain: Chain, P: jax.Array, q_lanes: jax.Array, payload=0.0, Fr: jax.Array | None = None
+) -> jax.Array:
     """Static torques [S, C, B] [N m] each joint must apply to hold the arm and a payload [kg]
     (scalar or [B]) at the tool point still at q_lanes [C, B, S] (MuJoCo's qfrc_bias at zero
     velocity; 0 for empty slots)."""
-    Fr = lanes_frames(P, q_lanes)  # [S+1, 12, C, B]
+    Fr = lanes_frames(P, q_lanes) if Fr is None else Fr  # [S+1, 12, C, B]
     m = lanes_last(chain.slot_mass, 1)  # [S+1, 1, B|1]
     s = lanes_last(chain.slot_moment, 2)  # [S+1, 3, 1, B|1]
     # world moments of each frame's masses (x and y only: gravity is along z)
@@ -92,8 +124,10 @@ def lanes_holding_torques(chain: Chain, P: jax.Array, q_lanes: jax.Array, payloa
     return GRAVITY * (zx * V[1] - zy * V[0])
 
 
-def lanes_torque_ratio(chain: Chain, P: jax.Array, q_lanes: jax.Array, payload=0.0) -> jax.Array:
+def lanes_torque_ratio(
+    chain: Chain, P: jax.Array, q_lanes: jax.Array, payload=0.0, Fr: jax.Array | None = None
+) -> jax.Array:
     """[C, B]: the largest |holding torque| / effort over the joints (0 without efforts)."""
-    tau = lanes_holding_torques(chain, P, q_lanes, payload)
+    tau = lanes_holding_torques(chain, P, q_lanes, payload, Fr)
     effort = lanes_last(chain.effort, 1)  # [S, 1, B|1]
     return jnp.max(jnp.abs(tau) / effort, axis=0, initial=0.0)

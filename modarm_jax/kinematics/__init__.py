@@ -22,6 +22,7 @@ from modarm_jax.kinematics.geometry import (
     mjcf_size,
     rpy_from_matrix,
 )
+from modarm_jax.kinematics.pairs import PAIR_BUCKETS, pair_rule, with_self_pairs
 from modarm_jax.kinematics.tables import (
     ModuleTables,
     assemble_chain,
@@ -60,4 +61,7 @@ __all__ = [
     "assemble_chain",
     "design_indices",
     "compact_chain",
+    "PAIR_BUCKETS",
+    "pair_rule",
+    "with_self_pairs",
 ]

@@ -63,6 +63,8 @@ class Chain:
     effort [..., S] [N m]: torque limit of each joint (inf: none given, or no joint).
     slot_mass [..., S+1] [kg], slot_moment [..., S+1, 3] [kg m]: the mass rigidly attached to
     frame F_k and its first moment (mass x centre of mass) in F_k (the static torque check).
+    sphere_pairs [K, 2] int32 or None: the sphere pairs the self-collision check tests, for one
+    shared chain (kinematics.with_self_pairs; (0, 0) pads); None: every pair of the arrays.
     """
 
     rot: jax.Array
@@ -81,6 +83,7 @@ class Chain:
     effort: jax.Array
     slot_mass: jax.Array
     slot_moment: jax.Array
+    sphere_pairs: jax.Array | None = None
 
     @property
     def num_slots(self) -> int:

@@ -27,7 +27,7 @@ from modarm_jax.ik import (
     solve_on_host,
     with_constraints,
 )
-from modarm_jax.kinematics import NUM_SLOTS, SMALL_SLOTS, Chain, trim_spheres
+from modarm_jax.kinematics import NUM_SLOTS, SMALL_SLOTS, Chain, trim_spheres, with_self_pairs
 from modarm_jax.library import Design, Library, as_designs
 from modarm_jax.objective import REACH_REWARD, W_J, W_M, design_cost
 from modarm_jax.reach.chain_store import stored_chain
@@ -159,7 +159,8 @@ def evaluate(
     eps_n = np.asarray(tasks.eps_n, dtype=np.float64)
     prm = check_params(ik_params or IKParams())
     prm = prm.replace(eps_p=float(eps_p.min()), eps_n=float(eps_n.min()))
-    lanes = _solve_lanes(_stack_np(chains), len(ds), tasks, key, cfg, prm, chunk)
+    pairs = cfg.self_collision and len(ds) == 1 and not fixed_shapes
+    lanes = _solve_lanes(_stack_np(chains), len(ds), tasks, key, cfg, prm, chunk, pairs)
     return _evaluation(ds, tasks, lanes, eps_p, eps_n, w_j, w_m, cfg)
 
 
@@ -184,11 +185,13 @@ def _solve_lanes(
     cfg: IKConfig,
     prm: IKParams,
     chunk: int,
+    list_pairs: bool = False,
 ) -> dict[str, np.ndarray]:
     """`solve` on every lane (design d, task t), d-major, in chunks of at most `chunk` lanes
     padded to a bucket size (chunk c uses fold_in(k1, c)), then ik.solve_failures on every
-    lane that failed (key k2; k1, k2 = split(key)). Returns [D*T] arrays within_limits,
-    collision_free, pos_err, dir_err and q [D*T, S]."""
+    lane that failed (key k2; k1, k2 = split(key)). list_pairs (one design): its chain's
+    self-collision pairs listed on the host (kinematics.with_self_pairs). Returns [D*T] arrays
+    within_limits, collision_free, pos_err, dir_err and q [D*T, S]."""
     T = len(tasks)
     t_pos = np.asarray(tasks.position)
     t_dir = np.asarray(tasks.direction)
@@ -199,9 +202,13 @@ def _solve_lanes(
     lanes_t = np.tile(np.arange(T), D)
     n = D * T
 
+    shared = tree_take(stacked, 0) if D == 1 else None
+    if list_pairs and shared is not None:
+        shared = with_self_pairs(shared, float(prm.self_margin))
+
     def inputs(lanes):
         d_idx, t_idx = lanes_d[lanes], lanes_t[lanes]
-        chain = tree_take(stacked, 0) if D == 1 else tree_take(stacked, d_idx)
+        chain = shared if shared is not None else tree_take(stacked, d_idx)
         boxes = Boxes(lo=b_lo[t_idx], hi=b_hi[t_idx], mask=b_mask[t_idx])
         return chain, t_pos[t_idx], t_dir[t_idx], boxes, t_pay[t_idx]
 

@@ -25,10 +25,10 @@ import numpy as np
 
 from modarm_jax.host import check_int, tree_take
 from modarm_jax.ik import IKConfig, IKParams, IKResult, stage2_improves
-from modarm_jax.kinematics import Chain, trim_spheres
+from modarm_jax.kinematics import Chain, trim_spheres, with_self_pairs
 from modarm_jax.library import Design, Library
 from modarm_jax.reach import sharding
-from modarm_jax.reach.evaluation import cached_chain
+from modarm_jax.reach.evaluation import cached_chain, check_params
 from modarm_jax.reach.sharding import DEFAULT_CHUNK, Placement, Stage
 from modarm_jax.reach.targets import (
     WorkspaceError,
@@ -152,10 +152,12 @@ def _scene(task_boxes, extra: np.ndarray, n: int) -> _Scene:
     return _Scene(per_target, shared, boxes_host)
 
 
-def workspace_chain(design: Design, num_slots: int) -> Chain:
+def workspace_chain(design: Design, num_slots: int, self_margin: float = 0.0) -> Chain:
     """The design's chain as workspace_map solves it: num_slots joint slots, collision spheres
-    trimmed to the used ones, float32 numpy leaves."""
-    return sharding.float32_tree(trim_spheres([cached_chain(design, num_slots)])[0])
+    trimmed to the used ones, its self-collision pairs listed (kinematics.with_self_pairs, for
+    the margin self_margin [m]), float32 numpy leaves."""
+    chain = trim_spheres([cached_chain(design, num_slots)])[0]
+    return sharding.float32_tree(with_self_pairs(chain, self_margin))
 
 
 def _chain_and_params(d: Design, num_slots, ik_params, ep, en) -> tuple[Chain, IKParams]:
@@ -165,9 +167,9 @@ def _chain_and_params(d: Design, num_slots, ik_params, ep, en) -> tuple[Chain, I
         num_slots = max(1, d.num_joints)
     elif num_slots < d.num_joints:
         raise WorkspaceError(f"num_slots: {num_slots} < the design's {d.num_joints} joints")
-    chain = workspace_chain(d, num_slots)
-    prm = ik_params or IKParams()
+    prm = check_params(ik_params or IKParams())
     prm = prm.replace(eps_p=float(ep.min()), eps_n=float(en.min()))
+    chain = workspace_chain(d, num_slots, float(prm.self_margin))
     prm = jax.tree.map(np.float32, prm)
     return chain, prm
 
