@@ -37,7 +37,7 @@ from bench_evaluate import DESIGN6, fk_tasks  # noqa: E402
 from benchutil import machine  # noqa: E402
 from paper_table5 import make_groups  # noqa: E402
 
-from modarm_jax import evaluate, search  # noqa: E402
+from modarm_jax import evaluate, forward_kinematics, search  # noqa: E402
 from modarm_jax.design_search.driver import SEARCH_IK  # noqa: E402
 from modarm_jax.design_search.scorer import _reach_batch, make_scorer  # noqa: E402
 from modarm_jax.design_search.space import random_design  # noqa: E402
@@ -59,27 +59,66 @@ def _median_s(fn, repeats: int = 5) -> float:
     return statistics.median(times)
 
 
-def ik_path(lib, n: int = 8192) -> dict:
-    """evaluate() on n FK targets of DESIGN6 under each acceptance: with the default solver
-    (its second stage re-solves every target the checks reject), and with the first stage
-    alone (the same work per target: the checks' own cost)."""
-    d, tasks = fk_tasks(lib, DESIGN6, n, 0, 0.01)
+def feasible_fk_tasks(lib, names, n: int, seed: int, eps: float):
+    """n FK tasks of design `names` (as bench_evaluate.fk_tasks) whose sampled pose itself
+    passes the physical checks (no self-collision, static torques within the efforts)."""
+    from modarm_jax.compiler import compile_chain
+    from modarm_jax.ik import as_f32_chain, lanes_self_free, lanes_torque_ratio, pack_chain
+    from modarm_jax.kinematics import trim_spheres, with_self_pairs
+    from modarm_jax.tasks import make_tasks
+
+    d = lib.design(names)
+    ch = as_f32_chain(with_self_pairs(trim_spheres([compile_chain(d, 8)])[0]))
+
+    @jax.jit
+    def ok(q):
+        P = pack_chain(ch)
+        return lanes_self_free(ch, P, q, 0.0) & (lanes_torque_ratio(ch, P, q) <= 1.0)
+
+    lo = np.array([j.lower for m in d.modules for j in m.joints])
+    hi = np.array([j.upper for m in d.modules for j in m.joints])
+    rng = np.random.default_rng(seed)
+    pos, dirs = [], []
+    while sum(len(p) for p in pos) < n:
+        q = rng.uniform(lo, hi, size=(4 * n, len(lo)))
+        p, z = (np.asarray(x, np.float64) for x in forward_kinematics(lib, d, q))
+        q8 = np.zeros((1, len(q), 8), np.float32)
+        q8[0, :, : len(lo)] = q
+        keep = (np.abs(p[:, :2]) <= 0.95).all(1) & (p[:, 2] >= 0.05) & (p[:, 2] <= 0.95)
+        keep &= np.asarray(ok(q8))[0]
+        pos.append(p[keep])
+        dirs.append(z[keep] / np.linalg.norm(z[keep], axis=1, keepdims=True))
+    pos, dirs = np.concatenate(pos)[:n], np.concatenate(dirs)[:n]
+    return d, make_tasks(pos, dirs, eps_p=eps, eps_n=eps)
+
+
+def ik_path(lib, n: int = 8192, repeats: int = 7) -> dict:
+    """evaluate() on n FK targets of DESIGN6 under each acceptance, the two timed alternately
+    (median of `repeats` warm calls): with the default solver on targets from random poses
+    (most of them self-collide or overload a joint, so the second stage re-solves them), with
+    the default solver on targets from physically feasible poses, and with the first stage
+    alone on the random poses' targets (the same work per target: the checks' own cost)."""
     key = jax.random.PRNGKey(0)
+    random_targets = fk_tasks(lib, DESIGN6, n, 0, 0.01)
+    feasible_targets = feasible_fk_tasks(lib, DESIGN6, n, 0, 0.01)
+    cases = (
+        ("default", DEFAULT_IK, random_targets),
+        ("default_feasible_poses", DEFAULT_IK, feasible_targets),
+        ("stage1", IKConfig(stage2_restarts=0), random_targets),
+    )
     out: dict = {}
-    for label, cfg in (("default", DEFAULT_IK), ("stage1", IKConfig(stage2_restarts=0))):
-        rows = {}
+    for label, cfg, (d, tasks) in cases:
+
+        def call(c, cfg=cfg, d=d, tasks=tasks):
+            return evaluate(lib, d, tasks, key=key, ik_config=cfg, constraints=c)
+
+        rows, times = {}, {c: [] for c in ACCEPTANCE}
         for c in ACCEPTANCE:
             t0 = time.perf_counter()
-            ev = evaluate(lib, d, tasks, key=key, ik_config=cfg, constraints=c)
-            first = time.perf_counter() - t0
-            med = _median_s(
-                lambda c=c, cfg=cfg: evaluate(lib, d, tasks, key=key, ik_config=cfg, constraints=c)
-            )
+            ev = call(c)
+            rows[c] = {"first_call_s": time.perf_counter() - t0}
             met = (ev.pos_err <= 0.01) & (ev.dir_err <= 0.01) & ev.within_limits
-            rows[c] = {
-                "first_call_s": first,
-                "median_s": med,
-                "targets_per_s": n / med,
+            rows[c] |= {
                 "reached_share": float(ev.reached.mean()),
                 "pose_met_share": float(met.mean()),
             }
@@ -88,6 +127,12 @@ def ik_path(lib, n: int = 8192) -> dict:
                     ev.self_collision_free[met].mean()
                 )
                 rows[c]["torque_ok_share_of_met"] = float(ev.torque_ok[met].mean())
+        for _ in range(repeats):
+            for c in ACCEPTANCE:
+                times[c].append(_median_s(lambda c=c: call(c), 1))
+        for c in ACCEPTANCE:
+            med = statistics.median(times[c])
+            rows[c] |= {"median_s": med, "targets_per_s": n / med}
         rows["throughput_cost"] = (
             1 - rows["physical"]["targets_per_s"] / rows["paper"]["targets_per_s"]
         )

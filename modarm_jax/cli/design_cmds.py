@@ -18,6 +18,7 @@ from modarm_jax.cli.options import (
     add_ik_options,
     constraints_from_args,
     ik_config_from_args,
+    with_payload_from_args,
 )
 from modarm_jax.errors import ModarmError
 from modarm_jax.host import format_table
@@ -120,7 +121,7 @@ def cmd_check(args) -> int:
 
     lib = library_from_args(args)
     design = load_design(args.design, lib)
-    tasks = load_tasks(args.tasks)
+    tasks = with_payload_from_args(args, load_tasks(args.tasks))
     t0 = time.perf_counter()
     ev = evaluate(
         lib,
@@ -230,7 +231,7 @@ def cmd_search(args) -> int:
 
     _check_search_args(args)
     lib = library_from_args(args)
-    tasks = load_tasks(args.tasks)
+    tasks = with_payload_from_args(args, load_tasks(args.tasks))
     out = _make_out(args.out)
     res = _run_search(args, tasks, lib)
     print(res)

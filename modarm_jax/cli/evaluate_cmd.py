@@ -7,7 +7,13 @@ import argparse
 import sys
 
 from modarm_jax.cli.library_cmds import library_from_args
-from modarm_jax.cli.options import CHUNK, add_ik_options, ik_config_from_args
+from modarm_jax.cli.options import (
+    CHUNK,
+    add_ik_options,
+    ik_config_from_args,
+    payload_from_args,
+    with_payload_from_args,
+)
 from modarm_jax.errors import WorkspaceError
 from modarm_jax.host import check_int
 
@@ -74,13 +80,17 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     cfg = ik_config_from_args(args, workspace=True)
     lib = library_from_args(args)
     design = load_design(args.design, lib)
-    targets = load_tasks(args.tasks) if args.tasks else (args.targets or 10000)
+    payload = payload_from_args(args)
+    if args.tasks:
+        targets, payload = with_payload_from_args(args, load_tasks(args.tasks)), 0.0
+    else:
+        targets = args.targets or 10000
     key = jax.random.PRNGKey(args.seed)
     obstacles = _obstacles(args, key)
     r = workspace_map(
         lib, design, targets, key, obstacles, chunk=args.chunk, progress=args.progress,
         devices=args.devices, region=region, direction=direction, eps_p=eps_p, eps_n=eps_n,
-        ik_config=cfg, keep_q=False,
+        ik_config=cfg, keep_q=False, payload=payload or 0.0,
     )  # fmt: skip
     print(format_summary(r, args.heights))
     if not args.out:

@@ -30,16 +30,43 @@ def add_ik_options(parser: argparse.ArgumentParser) -> None:
 
 
 def add_constraint_options(parser: argparse.ArgumentParser) -> None:
-    """--paper-checks: the paper's acceptance instead of the physical checks."""
+    """--paper-checks: the paper's acceptance instead of the physical checks; --payload."""
     parser.add_argument("--paper-checks", action="store_true",
                         help="accept solutions as the paper does (tolerances, joint limits, "
                         "obstacles, floor); default: also no self-collision and static joint "
                         "torques within the efforts, holding each task's payload")  # fmt: skip
+    parser.add_argument("--payload", type=float, default=None, metavar="KG",
+                        help="payload [kg] held at the tool at every target, for the torque "
+                        "check (default: each task's payload field, else 0)")  # fmt: skip
 
 
 def constraints_from_args(args: argparse.Namespace) -> str:
     """ "paper" with --paper-checks, else "physical"."""
     return "paper" if getattr(args, "paper_checks", False) else "physical"
+
+
+def payload_from_args(args: argparse.Namespace) -> float | None:
+    """--payload [kg], checked (0..tasks.MAX_PAYLOAD; a ModarmError naming the option), or None
+    when not given."""
+    value = getattr(args, "payload", None)
+    if value is None:
+        return None
+    from modarm_jax.errors import ModarmError
+    from modarm_jax.tasks import MAX_PAYLOAD
+
+    if not 0.0 <= value <= MAX_PAYLOAD:  # NaN fails too
+        raise ModarmError(f"--payload: a payload must be 0..{MAX_PAYLOAD:g} kg, got {value}")
+    return value
+
+
+def with_payload_from_args(args: argparse.Namespace, tasks):
+    """tasks with every payload set to --payload when it is given."""
+    import numpy as np
+
+    value = payload_from_args(args)
+    if value is None:
+        return tasks
+    return tasks.replace(payload=np.full_like(np.asarray(tasks.payload), value))
 
 
 def ik_config_from_args(args: argparse.Namespace, workspace: bool = False):

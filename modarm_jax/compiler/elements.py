@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 
-import mujoco
 import numpy as np
 
+from modarm_jax.compiler.mj import mujoco
 from modarm_jax.kinematics import mjcf_size
 from modarm_jax.library import Geom, Module
 

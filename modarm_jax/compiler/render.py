@@ -65,7 +65,7 @@ def _fmt(v) -> str:
 
 
 def _tool_pose(xml: str, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    import mujoco
+    from modarm_jax.compiler.mj import mujoco
 
     m = mujoco.MjModel.from_xml_string(xml)
     d = mujoco.MjData(m)
@@ -133,7 +133,7 @@ def gl_backends() -> list[str]:
 
 
 def _worker(spec_path: str) -> int:
-    import mujoco
+    from modarm_jax.compiler.mj import mujoco
 
     spec = json.loads(Path(spec_path).read_text())
     for item in spec["items"]:
@@ -211,8 +211,9 @@ def _draw_skeleton(ax, m, d) -> None:
 def _draw_arm_geoms(ax, m, d) -> None:
     """The arm's collision geoms: cylinders and capsules as thick lines, boxes as faces, other
     kinds as points (scene extras, obstacles and the target are skipped)."""
-    import mujoco
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    from modarm_jax.compiler.mj import mujoco
 
     for g in range(m.ngeom):
         name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
@@ -250,7 +251,7 @@ def _draw_obstacles(ax, obstacles) -> None:
 
 def _draw_target_and_tool(ax, m, d, target_pos, target_dir) -> None:
     """The target (red point and approach arrow ending at it) and the tool axis (green)."""
-    import mujoco
+    from modarm_jax.compiler.mj import mujoco
 
     p = np.asarray(target_pos, dtype=np.float64)
     n = np.asarray(target_dir, dtype=np.float64)
@@ -280,9 +281,10 @@ def _style_axes(ax, title: str) -> None:
 def _render_matplotlib(
     xml: str, q, target_pos, target_dir, obstacles, path: Path, title: str
 ) -> None:
-    import mujoco
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+
+    from modarm_jax.compiler.mj import mujoco
 
     m = mujoco.MjModel.from_xml_string(xml)
     d = mujoco.MjData(m)

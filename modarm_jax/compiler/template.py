@@ -13,7 +13,6 @@ import xml.etree.ElementTree as ET
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 
 from modarm_jax.compiler.elements import (
@@ -26,6 +25,7 @@ from modarm_jax.compiler.elements import (
     to_string,
     torque_limit_attrs,
 )
+from modarm_jax.compiler.mj import mujoco
 from modarm_jax.compiler.placement import (
     PlacedDesign,
     PlacedLink,

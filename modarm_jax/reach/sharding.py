@@ -54,8 +54,9 @@ def stage_batch(n: int, floor: int, chunk_lanes: int, num_devices: int) -> int:
 
 @functools.lru_cache(maxsize=16)
 def chunk_program(config: IKConfig, devices: tuple, box_layout: str):
-    """jit of one chunk: per-target keys fold_in(key, index) -> ik.solve, with the target axis
-    sharded over a 1-D mesh of `devices` (chain, key, params and shared boxes replicated).
+    """jit of one chunk: per-target keys fold_in(key, index) -> ik.solve (payloads [kg] per
+    target), with the target axis sharded over a 1-D mesh of `devices` (chain, key, params and
+    shared boxes replicated).
     box_layout: "none", "shared" or "per_target". Returns (fn, replicated sharding, target
     sharding, box sharding)."""
     mesh = Mesh(np.asarray(devices, dtype=object), (AXIS,))
@@ -63,13 +64,12 @@ def chunk_program(config: IKConfig, devices: tuple, box_layout: str):
     shard = NamedSharding(mesh, P(AXIS))
     box_sh = shard if box_layout == "per_target" else rep
 
-    def run(chain, pos, dirs, index, key, boxes, params):
+    def run(chain, pos, dirs, index, key, boxes, params, payload):
         keys = jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, index)
-        return solve(chain, pos, dirs, keys, boxes, config, params)
+        return solve(chain, pos, dirs, keys, boxes, config, params, payload)
 
-    fn = jax.jit(
-        run, in_shardings=(rep, shard, shard, shard, rep, box_sh, rep), out_shardings=shard
-    )
+    shardings = (rep, shard, shard, shard, rep, box_sh, rep, shard)
+    fn = jax.jit(run, in_shardings=shardings, out_shardings=shard)
     return fn, rep, shard, box_sh
 
 
@@ -110,7 +110,8 @@ def _cross_device_ops(compiled) -> int | None:
 class Placement:
     """What every chunk shares, on the devices: chain, stage keys, IK parameters and the shared
     boxes (None unless the layout is "shared"), with the shardings of the chunk program; and on
-    the host the targets and the boxes (lo, hi, mask) or None, per target when per_target."""
+    the host the targets, their payloads [kg] and the boxes (lo, hi, mask) or None, per target
+    when per_target."""
 
     shardings: tuple  # (replicated, target axis, boxes)
     chain: Any
@@ -122,6 +123,7 @@ class Placement:
     per_target: bool
     pos: np.ndarray
     dirs: np.ndarray
+    payload: np.ndarray
 
     def args(self, key, lanes: np.ndarray) -> tuple:
         """The chunk program's arguments for the targets `lanes` with the stage key `key`."""
@@ -139,10 +141,11 @@ class Placement:
             key,
             bx,
             self.params,
+            jax.device_put(self.payload[lanes], shard),
         )
 
 
-def place(shardings, chain, k1, k2, params, boxes_host, layout, pos, dirs) -> Placement:
+def place(shardings, chain, k1, k2, params, boxes_host, layout, pos, dirs, payload) -> Placement:
     """Replicate chain, stage keys, parameters and (layout "shared") the boxes on the mesh."""
     rep, _, box_sh = shardings
     chain_d = jax.device_put(chain, rep)
@@ -152,7 +155,7 @@ def place(shardings, chain, k1, k2, params, boxes_host, layout, pos, dirs) -> Pl
     if layout == "shared":
         shared_d = jax.device_put(Boxes(*boxes_host), box_sh)
     return Placement(shardings, chain_d, key1, key2, prm_d, shared_d, boxes_host,
-                     layout == "per_target", pos, dirs)  # fmt: skip
+                     layout == "per_target", pos, dirs, payload)  # fmt: skip
 
 
 @dataclasses.dataclass
@@ -182,7 +185,8 @@ def prepare_stage(fn, shardings, batch: int, placement: Placement, key_d) -> Sta
     else:
         bx = jax.device_put(Boxes(*boxes_host), box_sh)
     t0 = time.perf_counter()
-    compiled = fn.lower(placement.chain, z3, z3, idx, key_d, bx, placement.params).compile()
+    z1 = jax.device_put(np.zeros(batch, np.float32), shard)
+    compiled = fn.lower(placement.chain, z3, z3, idx, key_d, bx, placement.params, z1).compile()
     dt = time.perf_counter() - t0
     return Stage(compiled, batch, dt, _memory(compiled), _cross_device_ops(compiled))
 

@@ -20,6 +20,7 @@ from modarm_jax.tasks import (
     TASK_SPACE_HI,
     TASK_SPACE_LO,
     Tasks,
+    check_payloads,
     grid_to_boxes,
     load_tasks,
     make_tasks,
@@ -227,10 +228,27 @@ def sample_targets(
     return pos, dirs
 
 
-def target_arrays(targets, k_sample, region, direction, eps_p, eps_n):
+def target_arrays(targets, k_sample, region, direction, eps_p, eps_n, payload=0.0):
     """The targets of `workspace_map` (a count, Tasks, or (positions, directions)) -> pos [N,3],
-    dirs [N,3] float32, eps_p, eps_n [N] float32, and the tasks' boxes (lo, hi, mask) or None.
-    A count samples in `region` with k_sample and the fixed `direction` (or None)."""
+    dirs [N,3] float32, eps_p, eps_n, payloads [N] float32 [kg], and the tasks' boxes (lo, hi,
+    mask) or None. A count samples in `region` with k_sample and the fixed `direction` (or
+    None). Tasks carry their own payloads; the others get `payload` (one number or one per
+    target)."""
+    pos, dirs, ep, en, boxes = _target_arrays(targets, k_sample, region, direction, eps_p, eps_n)
+    if isinstance(targets, Tasks):
+        if np.any(np.asarray(payload) != 0):
+            raise WorkspaceError("payload: Tasks carry their own payload field; give it there")
+        pay = np.asarray(targets.payload, np.float32)
+    else:
+        try:
+            pay = check_payloads(payload, len(pos)).astype(np.float32)
+        except TaskError as e:
+            raise WorkspaceError(str(e)) from None
+    return pos, dirs, ep, en, pay, boxes
+
+
+def _target_arrays(targets, k_sample, region, direction, eps_p, eps_n):
+    """target_arrays without the payloads."""
     if isinstance(targets, Tasks):
         pos = np.asarray(targets.position, np.float32)
         dirs = np.asarray(targets.direction, np.float32)

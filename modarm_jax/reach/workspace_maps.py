@@ -183,6 +183,8 @@ class _Host:
     de: np.ndarray
     within: np.ndarray
     free: np.ndarray
+    self_free: np.ndarray
+    ratio: np.ndarray
     ok: np.ndarray
     inside: np.ndarray
 
@@ -192,17 +194,17 @@ class _Host:
             return np.zeros(n, bool)
 
         q = np.zeros((n, num_slots), np.float32)
-        pe, de = np.zeros(n, np.float32), np.zeros(n, np.float32)
-        return cls(q, pe, de, flags(), flags(), flags(), flags())
+        pe, de, ratio = (np.zeros(n, np.float32) for _ in range(3))
+        return cls(q, pe, de, flags(), flags(), flags(), ratio, flags(), flags())
 
     def _write(self, idx, r: IKResult) -> None:
         self.q[idx] = r.q
         self.pe[idx] = r.pos_err
         self.de[idx] = r.dir_err
         self.within[idx] = r.within_limits
-        # feasible: no obstacle or floor contact, and (physical constraints) no self-collision
-        # and static torques within the efforts
-        self.free[idx] = r.collision_free & r.self_collision_free & (r.torque_ratio <= 1.0)
+        self.free[idx] = r.collision_free
+        self.self_free[idx] = r.self_collision_free
+        self.ratio[idx] = r.torque_ratio
         self.ok[idx] = r.reached
 
     def collect1(self, place: Placement, idx, res: IKResult) -> None:
@@ -240,14 +242,14 @@ class _Run:
     stage1: Stage
 
 
-def _start(s: _Settings, scene: _Scene, chain: Chain, prm, pos, dirs, ep, en) -> _Run:
+def _start(s: _Settings, scene: _Scene, chain: Chain, prm, pos, dirs, ep, en, pay) -> _Run:
     """Stage 1's chunk program compiled, with chain, keys, params and shared boxes placed."""
     nd = len(s.devices)
     B = -(-s.chunk // nd) * nd
     B1 = sharding.stage_batch(len(pos), 64, B, nd)
     fn1, *shardings = sharding.chunk_program(s.config, s.devices, scene.layout)
     place = sharding.place(shardings, chain, s.k1, s.k2, prm, scene.boxes_host, scene.layout,
-                           pos, dirs)  # fmt: skip
+                           pos, dirs, pay)  # fmt: skip
     stage1 = sharding.prepare_stage(fn1, shardings, B1, place, place.key1)
     host = _Host.zeros(len(pos), chain.num_slots)
     return _Run(s, scene, chain, prm, ep, en, place, host, B, stage1)
@@ -297,7 +299,7 @@ def _info(run: _Run, stage2: Stage | None, fail, times: dict, keep_q: bool, t_st
     run_s = times["stage1_s"] + times["stage2_s"]
     mem = [stage1.memory] + ([stage2.memory] if stage2 else [])
     arrays = (place.pos, place.dirs, run.ep, run.en, host.pe, host.de, host.within, host.free,
-              host.ok, host.inside)  # fmt: skip
+              host.self_free, host.ratio, host.ok, host.inside)  # fmt: skip
     return {
         "devices": [str(x) for x in s.devices],
         "num_devices": len(s.devices),
@@ -345,9 +347,11 @@ def _slice_region(pos: np.ndarray, region: np.ndarray | None) -> np.ndarray:
 
 def _result(run: _Run, stage2: Stage | None, fail, times: dict, keep_q: bool, t_start):
     """The Reachability of a finished run: reached = within both tolerances and the limits, free
-    of collisions, and not inside an obstacle."""
+    of collisions (and, under the physical checks, of self-collision with the static torques
+    within the efforts), and not inside an obstacle."""
     h, place, nj, per_target = run.host, run.place, run.s.design.num_joints, run.scene.per_target
-    reached = (h.pe <= run.ep) & (h.de <= run.en) & h.within & h.free & ~h.inside
+    feasible = h.free & h.self_free & (h.ratio <= 1.0)
+    reached = (h.pe <= run.ep) & (h.de <= run.en) & h.within & feasible & ~h.inside
     info = _info(run, stage2, fail, times, keep_q, t_start)
     shared = run.scene.shared
     return Reachability(
@@ -359,6 +363,8 @@ def _result(run: _Run, stage2: Stage | None, fail, times: dict, keep_q: bool, t_
         reached=reached,
         within_limits=h.within,
         collision_free=h.free,
+        self_collision_free=h.self_free,
+        torque_ratio=h.ratio,
         inside_obstacle=h.inside,
         pos_err=h.pe,
         dir_err=h.de,
@@ -389,12 +395,15 @@ def workspace_map(
     two_stage: bool = True,
     num_slots: int | None = None,
     keep_q: bool = True,
+    payload=0.0,
 ) -> Reachability:
     """Reachability of one design (Design or module names) over many targets.
 
     targets: a count N (positions uniform in `region` [2,3] [m], default the task space
     [-1,1] x [-1,1] x [0,1]; directions uniform on the sphere or the fixed `direction`), Tasks
-    (their targets, tolerances and obstacles), or (positions [N,3] [m], directions [N,3]).
+    (their targets, tolerances, obstacles and payloads), or (positions [N,3] [m], directions
+    [N,3]). payload [kg]: held at the tool (the static torque check) at sampled or given
+    targets, one number or one per target (Tasks carry their own).
     obstacles: one shared scene added to every target (see `obstacle_boxes`); a target inside an
     obstacle is unreachable. key: PRNG key or int seed. Two IK stages as in ik.solve_two_stage:
     every target with ik_config (default WORKSPACE_IK: one start), then the failures again with
@@ -414,12 +423,12 @@ def workspace_map(
     s = _check_settings(library, design, targets, key, obstacles, chunk, devices, region,
                         direction, eps_p, eps_n, ik_config, two_stage)  # fmt: skip
     t0 = time.perf_counter()
-    pos, dirs, ep, en, task_boxes = target_arrays(targets, s.k_sample, s.region, s.direction,
-                                                  s.eps_p, s.eps_n)  # fmt: skip
+    pos, dirs, ep, en, pay, task_boxes = target_arrays(targets, s.k_sample, s.region, s.direction,
+                                                       s.eps_p, s.eps_n, payload)  # fmt: skip
     times = {"sample_s": time.perf_counter() - t0}
     scene = _scene(task_boxes, s.extra, len(pos))
     chain, prm = _chain_and_params(s.design, num_slots, ik_params, ep, en)
-    run = _start(s, scene, chain, prm, pos, dirs, ep, en)
+    run = _start(s, scene, chain, prm, pos, dirs, ep, en, pay)
     times["stage1_s"] = _stage1(run, progress)
     stage2 = None
     fail = np.flatnonzero(~run.host.ok & ~run.host.inside)

@@ -199,7 +199,9 @@ def format_summary(r: Reachability, heights: int = 4) -> str:
         ("position > eps_p", _pct(f["position"])),
         ("direction > eps_n", _pct(f["orientation"])),
         ("joint limits", _pct(f["joint_limits"])),
-        ("collision", _pct(f["collision"])),
+        ("collision (obstacles, floor)", _pct(f["collision"])),
+        ("self-collision", _pct(f["self_collision"])),
+        ("joint torque > effort", _pct(f["joint_torque"])),
         ("target inside an obstacle", _pct(f["inside_obstacle"])),
     ]
     return "\n\n".join(

@@ -18,9 +18,11 @@ class Reachability:
     """Per-target results of `workspace_map` (host numpy, N targets).
 
     position, direction [N,3] float32 (target [m], unit tool direction); eps_p [N] [m], eps_n
-    [N] (1 - n.n_ee): tolerances; reached, within_limits, collision_free, inside_obstacle [N]
-    bool (collision_free: no obstacle or floor contact and, when the solver checks them, no
-    self-collision and static joint torques within the efforts); pos_err [N] [m], dir_err [N] (1 - n.n_ee) of the best IK solution; q [N, N_J] float32
+    [N] (1 - n.n_ee): tolerances; reached, within_limits, collision_free (no obstacle or floor
+    contact), self_collision_free, inside_obstacle [N] bool; torque_ratio [N] (the largest
+    |static torque| / effort over the joints: <= 1 is within the limits; self_collision_free
+    True and torque_ratio 0 where the solver does not check them); pos_err [N] [m], dir_err [N]
+    (1 - n.n_ee) of the best IK solution; q [N, N_J] float32
     [rad] (design's joints, chain order; None with keep_q=False); obstacles: the shared scene as
     boxes [K,2,3] [m] (None when there is none or the obstacles differ per target); region [2,3]
     [m]: the box the slices cover; info: settings, timings [s], device memory [bytes].
@@ -34,6 +36,8 @@ class Reachability:
     reached: np.ndarray
     within_limits: np.ndarray
     collision_free: np.ndarray
+    self_collision_free: np.ndarray
+    torque_ratio: np.ndarray
     inside_obstacle: np.ndarray
     pos_err: np.ndarray
     dir_err: np.ndarray
@@ -94,6 +98,8 @@ def summarize(r: Reachability) -> dict:
         "failing_share": {
             "joint_limits": float((~r.within_limits).mean()),
             "collision": float((~r.collision_free).mean()),
+            "self_collision": float((~r.self_collision_free).mean()),
+            "joint_torque": float((r.torque_ratio > 1.0).mean()),
             "position": float(fail_p.mean()),
             "orientation": float(fail_n.mean()),
             "inside_obstacle": float(r.inside_obstacle.mean()),

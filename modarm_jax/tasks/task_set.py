@@ -20,7 +20,15 @@ from modarm_jax.tasks.obstacles import (
     _check_boxes,
 )
 
-__all__ = ["Tasks", "make_tasks", "MAX_PAYLOAD", "TASK_BUCKETS", "task_bucket", "pad_tasks"]
+__all__ = [
+    "Tasks",
+    "make_tasks",
+    "MAX_PAYLOAD",
+    "check_payloads",
+    "TASK_BUCKETS",
+    "task_bucket",
+    "pad_tasks",
+]
 
 # padded task counts of the device programs: one compile per bucket, multiples of the last above
 TASK_BUCKETS = (8, 16, 32, 64)
@@ -80,7 +88,7 @@ def make_tasks(
         if len(bad):
             raise TaskError(f"{name}[{bad[0]}]: tolerance must be > 0, got {arr[bad[0]]}")
     box_lo, box_hi, box_mask = _box_arrays(_task_boxes(obstacles, T, edge))
-    payload_arr = _payloads(payload, T)
+    payload_arr = check_payloads(payload, T)
     return Tasks(
         position=pos,
         direction=dirs,
@@ -96,7 +104,7 @@ def make_tasks(
 MAX_PAYLOAD = 100.0  # [kg]: larger payloads are refused as input errors
 
 
-def _payloads(payload, T: int) -> np.ndarray:
+def check_payloads(payload, T: int) -> np.ndarray:
     """Payloads [T] [kg]: one number for every task or one per task, each in 0..MAX_PAYLOAD."""
     arr = _as_float(payload, "payload")  # numbers only, finite
     if arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != T):

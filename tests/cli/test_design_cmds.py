@@ -37,6 +37,12 @@ def test_check_prints_table_and_writes_json(capsys, tmp_path):
     assert data["constraints"] == "paper"
     assert sum(t["reached"] for t in data["tasks"]) >= 4
     assert all("self_collision_free" not in t for t in data["tasks"])
+    # --payload overrides the tasks' payloads: 100 kg at the tool overloads a joint everywhere
+    rc = main(["check", str(ROOT / DEMO_DESIGN), str(ROOT / DEMO_TASKS), "--restarts", "4",
+               "--json", str(out_json), "--payload", "100"])  # fmt: skip
+    assert rc == 0
+    data = json.loads(out_json.read_text())
+    assert all(not t["torque_ok"] and not t["reached"] for t in data["tasks"])
 
 
 def test_export_writes_loadable_files(tmp_path, capsys):

@@ -62,6 +62,8 @@ def test_cli_task_file(tmp_path, capsys):
         (["--region", "0,0,0,1,1"], "--region: expected 6 numbers"),
         (["--tasks", "/nonexistent/tasks.json"], "/nonexistent/tasks.json: cannot read"),
         (["--obstacles", "/nonexistent/grid.json"], "obstacles: /nonexistent/grid.json"),
+        (["--payload", "-1"], "--payload: a payload must be 0..100 kg, got -1.0"),
+        (["--payload", "nan"], "--payload: a payload must be 0..100 kg, got nan"),
     ],
 )
 def test_cli_bad_input_names_field_and_value(no_jit, capsys, argv, message):

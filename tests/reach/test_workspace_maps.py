@@ -6,6 +6,7 @@ both stages) is shared by every test in this process; the 2-device run is a subp
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -69,13 +70,26 @@ def run(library, fk_targets):
     return _run(library, *fk_targets)
 
 
-FIELDS = ("reached", "q", "pos_err", "dir_err", "within_limits", "collision_free")
+FIELDS = ("reached", "q", "pos_err", "dir_err", "within_limits", "collision_free",
+          "self_collision_free", "torque_ratio")  # fmt: skip
 
 
 def _assert_same(a, b, n=None):
     for f in FIELDS:
         x, y = getattr(a, f), getattr(b, f)
         np.testing.assert_array_equal(x[:n] if n else x, y[:n] if n else y, err_msg=f)
+
+
+def test_payload_enters_the_torque_check(library, fk_targets):
+    """With the torque check on, 100 kg at the tool overloads a joint at every target: nothing
+    is reached and the summary names the joint torque; without a payload some are reached."""
+    pos, dirs = (x[:CHUNK] for x in fk_targets)
+    cfg = dataclasses.replace(CFG, torques=True)
+    runs = [_run(library, pos, dirs, payload=p, ik_config=cfg, two_stage=False) for p in (0, 100)]
+    light, heavy = runs
+    assert not heavy.reached.any() and np.all(heavy.torque_ratio > 1.0)
+    assert heavy.summary()["failing_share"]["joint_torque"] == 1.0
+    assert light.reached.any() and light.summary()["failing_share"]["joint_torque"] < 1.0
 
 
 def test_fk_targets_reached_far_and_inside_obstacle_never(run):
@@ -85,6 +99,7 @@ def test_fk_targets_reached_far_and_inside_obstacle_never(run):
     assert run.inside_obstacle[-1] and run.inside_obstacle.sum() == 1
     assert run.pos_err[N_FK:-1].min() > 1.0  # 3 m away: no solution comes close
     ok = (run.pos_err <= 0.1) & (run.dir_err <= 0.1) & run.within_limits & run.collision_free
+    ok &= run.self_collision_free & (run.torque_ratio <= 1.0)
     np.testing.assert_array_equal(run.reached, ok & ~run.inside_obstacle)
     s = run.summary()
     assert s["reached"] == int(run.reached.sum()) and s["targets"] == 150
@@ -118,8 +133,9 @@ def test_stage1_equals_one_shot_solve(library, fk_targets):
     np.testing.assert_allclose(r.pos_err, np.asarray(one.pos_err), atol=1e-5)
     np.testing.assert_allclose(r.dir_err, np.asarray(one.dir_err), atol=1e-5)
     np.testing.assert_array_equal(r.within_limits, np.asarray(one.within_limits))
-    feasible = one.collision_free & one.self_collision_free & (one.torque_ratio <= 1.0)
-    np.testing.assert_array_equal(r.collision_free, np.asarray(feasible))
+    np.testing.assert_array_equal(r.collision_free, np.asarray(one.collision_free))
+    np.testing.assert_array_equal(r.self_collision_free, np.asarray(one.self_collision_free))
+    np.testing.assert_allclose(r.torque_ratio, np.asarray(one.torque_ratio), rtol=1e-4)
     np.testing.assert_array_equal(r.reached, np.asarray(one.reached) & ~r.inside_obstacle)
 
 
@@ -181,6 +197,9 @@ def test_two_devices_match_one_device(run, fk_targets, tmp_path):
         ({"devices": 99}, "devices"),
         ({"obstacles": [[0.0, 0.0, 0.1]]}, "obstacles"),  # a cube on the base
         ({"targets": (np.zeros((2, 3)), np.zeros((2, 3)))}, "targets"),
+        ({"payload": -1.0}, "payload"),
+        ({"payload": float("nan")}, "payload"),
+        ({"payload": [1.0, 2.0]}, "payload"),  # not one per target
     ],
 )
 def test_bad_arguments_raise_before_jit(library, no_jit, kw, field):
