@@ -13,7 +13,7 @@ with the paper's acceptance, in one process:
 
 Writes experiments/results/feasibility_bench.json and prints markdown tables.
 
-    python experiments/bench_feasibility.py [--groups 10] [--budget 300]
+    python experiments/bench_feasibility.py [--groups 10] [--budget 300] [--parts ik scorer table5]
 """
 
 from __future__ import annotations
@@ -48,6 +48,7 @@ from modarm_jax.reach import DEFAULT_IK  # noqa: E402
 from modarm_jax.tasks import load_tasks, pad_boxes  # noqa: E402
 
 ACCEPTANCE = ("paper", "physical")
+PARTS = ("ik", "scorer", "table5")
 
 
 def _median_s(fn, repeats: int = 5) -> float:
@@ -196,33 +197,46 @@ def main() -> int:
     ap.add_argument(
         "--out", default=str(ROOT / "experiments" / "results" / "feasibility_bench.json")
     )
+    ap.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS))
     args = ap.parse_args()
     lib = load_library(default_library_path())
-    result = {
-        "command": f"python experiments/bench_feasibility.py --groups {args.groups} "
-        f"--budget {args.budget}",
-        "machine": machine(),
-        "load_average_1_5_15": os.getloadavg(),
-        "ik_path": ik_path(lib),
-        "scorer_path": scorer_path(lib),
-        "table5_groups": table5_groups(lib, args.groups, args.budget),
-    }
+    command = (
+        f"python experiments/bench_feasibility.py --groups {args.groups} --budget {args.budget}"
+    )
+    if args.parts != list(PARTS):
+        command += (
+            f" --parts {' '.join(args.parts)} --out {Path(args.out).resolve().relative_to(ROOT)}"
+        )
+    result = {"command": command, "machine": machine(), "load_average_1_5_15": os.getloadavg()}
+    if "ik" in args.parts:
+        result["ik_path"] = ik_path(lib)
+    if "scorer" in args.parts:
+        result["scorer_path"] = scorer_path(lib)
+    if "table5" in args.parts:
+        result["table5_groups"] = table5_groups(lib, args.groups, args.budget)
     Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
-    ik, sc, t5 = result["ik_path"], result["scorer_path"], result["table5_groups"]
     print(f"wrote {args.out}\n")
+    _print_tables(result)
+    return 0
+
+
+def _print_tables(result: dict) -> None:
+    ik, sc, t5 = (result.get(k) for k in ("ik_path", "scorer_path", "table5_groups"))
     print("| path | paper | physical | cost |\n|---|---|---|---|")
-    for label, r in ik.items():
+    for label, r in (ik or {}).items():
         print(f"| evaluate ({label}), 8192 FK targets [targets/s] | "
               f"{r['paper']['targets_per_s']:,.0f} | {r['physical']['targets_per_s']:,.0f} | "
               f"{100 * r['throughput_cost']:.0f}% |")  # fmt: skip
         print(f"| evaluate ({label}) reached share | {100 * r['paper']['reached_share']:.1f}% | "
               f"{100 * r['physical']['reached_share']:.1f}% | |")  # fmt: skip
-    print(f"| reach_batch, 64 designs x demo tasks [ms] | {sc['paper']['median_ms']:.0f} | "
-          f"{sc['physical']['median_ms']:.0f} | {sc['slowdown']:.1f}x |")  # fmt: skip
-    print(f"| reach_batch first call (compile) [s] | {sc['paper']['first_call_s']:.1f} | "
-          f"{sc['physical']['first_call_s']:.1f} | |")  # fmt: skip
-    print(f"\nTable 5 groups ({t5['groups']}, GA budget {t5['budget']}): {t5['feasible_counts']}")
-    return 0
+    if sc:
+        print(f"| reach_batch, 64 designs x demo tasks [ms] | {sc['paper']['median_ms']:.0f} | "
+              f"{sc['physical']['median_ms']:.0f} | {sc['slowdown']:.1f}x |")  # fmt: skip
+        print(f"| reach_batch first call (compile) [s] | {sc['paper']['first_call_s']:.1f} | "
+              f"{sc['physical']['first_call_s']:.1f} | |")  # fmt: skip
+    if t5:
+        print(f"\nTable 5 groups ({t5['groups']}, GA budget {t5['budget']}): "
+              f"{t5['feasible_counts']}")  # fmt: skip
 
 
 if __name__ == "__main__":
