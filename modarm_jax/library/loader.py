@@ -6,6 +6,7 @@ Optional connector rules in `library.json` restrict which module may follow whic
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -186,6 +187,25 @@ def _parse_connectors(manifest: Path, data, modules: Sequence[Module]) -> dict:
     return rules
 
 
+MANIFEST_KEYS = ("max_joints_per_module", "connectors", "imported_from")  # library.json fields
+
+
+def _check_robot_names(modules: Sequence[Module]) -> None:
+    """Two files declaring one <robot name> are refused; a robot name that differs from its
+    file's name (the module's name) is reported once per load."""
+    seen: dict[str, Path] = {}
+    for m in modules:
+        robot = m.robot_name or m.name
+        if robot in seen:
+            raise LibraryError(f"{m.path}: robot name {robot!r} already declared by {seen[robot]}")
+        seen[robot] = m.path
+        if robot != m.name:
+            logging.getLogger("modarm_jax.library").warning(
+                "%s: <robot name=%r> differs from the file name: the module is called %r",
+                m.path, robot, m.name,
+            )  # fmt: skip
+
+
 def load_library(path: str | Path = "library") -> Library:
     """Load every `*.urdf` in a folder (plus an optional `library.json` with settings such as
     {"max_joints_per_module": 2} and connector rules, see `_parse_connectors` and
@@ -201,8 +221,12 @@ def load_library(path: str | Path = "library") -> Library:
             raise LibraryError(
                 f"{manifest}: must hold a JSON object, got {type(settings).__name__}"
             )
+        unknown = sorted(set(settings) - set(MANIFEST_KEYS))
+        if unknown:
+            raise LibraryError(f"{manifest}: unknown field {unknown[0]!r} (known: "
+                               f"{', '.join(MANIFEST_KEYS)})")  # fmt: skip
     max_joints = settings.get("max_joints_per_module", 1)
-    if not isinstance(max_joints, int) or max_joints < 1:
+    if isinstance(max_joints, bool) or not isinstance(max_joints, int) or max_joints < 1:
         raise LibraryError(
             f"{manifest}: max_joints_per_module must be an integer >= 1, got {max_joints!r}"
         )
@@ -210,11 +234,7 @@ def load_library(path: str | Path = "library") -> Library:
     if not files:
         raise LibraryError(f"{path}: no *.urdf module files in the library folder")
     modules = [load_module(f, max_joints=max_joints) for f in files]
-    seen: dict[str, Path] = {}
-    for m in modules:
-        if m.name in seen:
-            raise LibraryError(f"{m.path}: robot name {m.name!r} already used by {seen[m.name]}")
-        seen[m.name] = m.path
+    _check_robot_names(modules)
     if not any(m.kind == "base" for m in modules):
         raise LibraryError(f"{path}: the library has no base module (a URDF without {IN_LINK!r})")
     if not any(m.end_effector for m in modules):

@@ -72,6 +72,8 @@ class Module:
     joints: tuple[PathJoint, ...]
     links: tuple[LinkInfo, ...]
     T_seg_out: np.ndarray
+    robot_name: str = ""  # the URDF's <robot name> (the file name is the module's name)
+    warnings: tuple[str, ...] = ()  # what loading it reported (repeated at every load)
 
     @property
     def num_joints(self) -> int:

@@ -21,7 +21,8 @@ __all__: list[str] = []
 def _parser_hash() -> str:
     """A hash of the parser's source (a change to it makes every entry stale)."""
     here = Path(__file__).parent
-    return files_hash(here, [here / n for n in ("urdf.py", "modules.py", "parse_cache.py")])
+    names = ("urdf.py", "urdf_checks.py", "modules.py", "parse_cache.py")
+    return files_hash(here, [here / n for n in names])
 
 
 def _entry(data: bytes, max_joints: int) -> Path | None:

@@ -157,7 +157,12 @@ def _plan_modules(
     taken: set[str] = set()
     seen_ids: set[str] = set()
     for k, mod in enumerate(mods):
-        header = mod.get("header") or {}
+        header = mod.get("header") if isinstance(mod, dict) else None
+        if not isinstance(header, dict):
+            what = "module" if not isinstance(mod, dict) else "header"
+            reason = f"the {what} must be a JSON object, got {type(header or mod).__name__}"
+            skipped.append(SkippedModule(f"#{k}", f"#{k}", reason))
+            continue
         tid = str(header.get("ID", f"#{k}"))
         tname = str(header.get("name", tid))
         if tid in seen_ids:
@@ -171,6 +176,10 @@ def _plan_modules(
         except _Unsupported as e:
             taken.discard(name)
             skipped.append(SkippedModule(tid, tname, str(e)))
+        except (TypeError, ValueError, AttributeError, KeyError, IndexError) as e:
+            taken.discard(name)  # a field of the wrong type or shape
+            reason = f"malformed module entry ({type(e).__name__}: {e})"
+            skipped.append(SkippedModule(tid, tname, reason))
     return plans, skipped
 
 

@@ -137,8 +137,15 @@ def _limits(j: dict, jid: str) -> tuple[float, float, float, float]:
         raise _Unsupported(f"joint {jid!r}: non-finite position limits [{lo}, {hi}] (continuous)")
     if lo >= hi:
         raise _Unsupported(f"joint {jid!r}: empty position limits lower={lo} >= upper={hi}")
-    eff = float(lim.get("peakTorque", lim.get("effort", float("inf"))))
-    vel = float(lim.get("velocity", float("inf")))
+    try:
+        eff = float(lim.get("peakTorque", lim.get("effort", float("inf"))))
+        vel = float(lim.get("velocity", float("inf")))
+    except (TypeError, ValueError):
+        raise _Unsupported(f"joint {jid!r}: torque and velocity limits must be numbers, got "
+                           f"{ {k: lim[k] for k in lim if k not in ('positionLower', 'positionUpper')} }"
+                           ) from None  # fmt: skip
+    if not (eff > 0 and vel >= 0):  # NaN fails too
+        raise _Unsupported(f"joint {jid!r}: torque limit {eff} must be > 0, velocity {vel} >= 0")
     return lo, hi, eff, vel
 
 
@@ -163,21 +170,43 @@ def _parse_joint(j: dict, bodies: dict) -> _Joint:
     return _Joint(jid, parent, child, "revolute", T_pj, T_jc, lo, hi, eff, vel)
 
 
-def _parse_body(b: dict) -> _Body:
-    bid = str(b.get("ID", "?"))
-    mass = float(b.get("mass", 0.0))
+def _body_inertials(b: dict, bid: str) -> tuple[float, np.ndarray, np.ndarray]:
+    """A body's mass [kg], centre of mass [3] [m] and inertia [3, 3] [kg m^2], checked: numbers
+    of the right shapes, mass >= 0, the inertia (with mass) symmetric positive semi-definite
+    with principal moments A + B >= C."""
+    raw = b.get("mass", 0.0)
+    try:
+        if isinstance(raw, bool):
+            raise TypeError
+        mass = float(raw)
+        com = np.asarray(b.get("r_com", [0, 0, 0]), dtype=np.float64).reshape(-1)
+        inertia = np.asarray(b.get("inertia", np.zeros((3, 3))), dtype=np.float64)
+    except (TypeError, ValueError):
+        raise _Unsupported(f"body {bid!r}: mass, r_com and inertia must be numbers (mass "
+                           f"{raw!r})") from None  # fmt: skip
     if not np.isfinite(mass) or mass < 0:
         raise _Unsupported(f"body {bid!r}: mass must be >= 0, got {mass}")
-    com = np.asarray(b.get("r_com", [0, 0, 0]), dtype=np.float64).reshape(-1)
-    inertia = np.asarray(b.get("inertia", np.zeros((3, 3))), dtype=np.float64)
     if com.shape != (3,) or inertia.shape != (3, 3):
         raise _Unsupported(f"body {bid!r}: r_com must have 3 entries and inertia be 3x3")
     inertia = 0.5 * (inertia + inertia.T)
-    if mass > 0 and (
-        not np.all(np.isfinite(inertia))
-        or np.linalg.eigvalsh(inertia).min() < -1e-12 * max(1.0, np.abs(inertia).max())
-    ):
-        raise _Unsupported(f"body {bid!r}: inertia is not positive semi-definite")
+    if mass > 0:
+        if not (np.all(np.isfinite(inertia)) and np.all(np.isfinite(com))):
+            raise _Unsupported(f"body {bid!r}: non-finite r_com or inertia")
+        ev = np.linalg.eigvalsh(inertia)
+        tol = 1e-12 * max(1.0, np.abs(inertia).max())
+        if ev.min() < -tol:
+            raise _Unsupported(f"body {bid!r}: inertia is not positive semi-definite")
+        if ev[0] + ev[1] < ev[2] - tol:
+            raise _Unsupported(f"body {bid!r}: inertia principal moments {ev.tolist()} break the "
+                               "triangle inequality A + B >= C (no rigid body has them)")  # fmt: skip
+    return mass, com, inertia
+
+
+def _parse_body(b: dict) -> _Body:
+    if not isinstance(b, dict):
+        raise _Unsupported(f"a body must be an object, got {type(b).__name__} {b!r}")
+    bid = str(b.get("ID", "?"))
+    mass, com, inertia = _body_inertials(b, bid)
     geoms = []
     for k, g in enumerate(_as_list(b.get("collision"))):
         if isinstance(g, list):  # a nested list is a composed geometry

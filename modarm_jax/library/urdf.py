@@ -25,6 +25,7 @@ from modarm_jax.library.modules import (
     PathJoint,
 )
 from modarm_jax.library.parse_cache import cached_module, keep_module
+from modarm_jax.library.urdf_checks import check_numbers, check_tree
 
 __all__ = ["load_module"]
 
@@ -47,14 +48,15 @@ def _load_urdf(path: Path):
 
     _parse_xml(path)
     logging.getLogger("yourdfpy").setLevel(logging.ERROR)
-    try:
-        return yourdfpy.URDF.load(
-            str(path),
-            build_scene_graph=False,
-            build_collision_scene_graph=False,
-            load_meshes=False,
-            load_collision_meshes=False,
-        )
+    try:  # NaN and inf are refused afterwards, by name (urdf_checks): no numpy warnings here
+        with np.errstate(invalid="ignore", over="ignore"):
+            return yourdfpy.URDF.load(
+                str(path),
+                build_scene_graph=False,
+                build_collision_scene_graph=False,
+                load_meshes=False,
+                load_collision_meshes=False,
+            )
     except Exception as e:  # yourdfpy raises assorted errors for malformed robots
         raise _err(path, "robot", f"yourdfpy cannot load it ({type(e).__name__}: {e})") from None
 
@@ -80,6 +82,8 @@ def load_module(path: str | Path, max_joints: int = 1) -> Module:
     if module is None:
         module = _parse_module(path, max_joints)
         keep_module(data, max_joints, module)
+    for note in module.warnings:  # also for a cached module: every load says it
+        logging.getLogger("modarm_jax.library").warning("%s", note)
     return module
 
 
@@ -89,6 +93,7 @@ def _parse_module(path: Path, max_joints: int) -> Module:
     robot = urdf.robot
     name = path.stem  # the file name is the module name (robot name is informational)
     links, child_joint, root = _link_tree(path, robot)
+    notes = check_numbers(path, robot)
     is_base, has_out, has_tool = _interfaces(path, links, root)
     end_link = OUT_LINK if has_out else TOOL_LINK
     chain_links = _chain_links(child_joint, root, end_link)
@@ -113,11 +118,14 @@ def _parse_module(path: Path, max_joints: int) -> Module:
         joints=tuple(path_joints),
         links=tuple(infos),
         T_seg_out=T_seg[end_link],
+        robot_name=str(robot.name),
+        warnings=notes,
     )
 
 
 def _link_tree(path: Path, robot) -> tuple[dict, dict, str]:
-    """The links by name, the joint above each child link, and the one root link."""
+    """The links by name, the joint above each child link, and the one root link (the tree
+    checked: library.urdf_checks)."""
     links = {lk.name: lk for lk in robot.links}
     if not links:
         raise _err(path, "link", "the robot has no links")
@@ -128,9 +136,8 @@ def _link_tree(path: Path, robot) -> tuple[dict, dict, str]:
         if j.child not in links:
             raise _err(path, f"joint {j.name!r}", f"child link {j.child!r} does not exist")
         child_joint[j.child] = j
+    check_tree(path, links, robot.joints)
     roots = [n for n in links if n not in child_joint]
-    if len(roots) != 1:
-        raise _err(path, "link", f"expected one root link, found {roots}")
     return links, child_joint, roots[0]
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from urdfs import active, gripper, tiny_library, write_library
+from urdfs import active, base, gripper, tiny_library, write_library
 
 from modarm_jax import DesignError, LibraryError
 from modarm_jax.design_search import enumerate_designs, module_sets
@@ -47,6 +47,30 @@ def test_library_folder_errors(tmp_path):
     folder = write_library(tmp_path / "nobase", {"roll": active(), "gripper": gripper()})
     with pytest.raises(LibraryError, match="no base module"):
         load_library(folder)
+
+
+def test_library_json_fields_and_robot_names(tmp_path, caplog):
+    """An unknown library.json field (a typo) and a boolean joint count are refused; two files
+    declaring one robot name are refused, a robot name other than the file name is reported."""
+    folder = write_library(
+        tmp_path / "lib", {"base": base(), "roll": active(), "gripper": gripper()}
+    )
+    for text, pattern in (
+        ('{"conectors": {}}', r"library.json: unknown field 'conectors'"),
+        ('{"max_joints_per_module": true}', r"max_joints_per_module must be an integer.*True"),
+    ):
+        (folder / "library.json").write_text(text)
+        with pytest.raises(LibraryError, match=pattern):
+            load_library(folder)
+    (folder / "library.json").unlink()
+    (folder / "roll2.urdf").write_text(active())  # <robot name="roll"> again
+    with pytest.raises(LibraryError, match=r"roll2.urdf: robot name 'roll' already declared"):
+        load_library(folder)
+    (folder / "roll2.urdf").write_text(active(name="rolling"))
+    with caplog.at_level("WARNING", logger="modarm_jax.library"):
+        lib = load_library(folder)
+    assert "roll2" in lib.names
+    assert any("differs from the file name" in r.getMessage() for r in caplog.records)
 
 
 def test_design_errors(tiny_library):

@@ -162,7 +162,32 @@ def _broken(timor_data) -> dict[str, tuple[dict, str]]:
                         "parent": "400", "child": "400_flap"}]  # fmt: skip
     loop = _one(timor_data, "300")
     loop["joints"].append(loop["joints"][0] | {"ID": "300_extra"})
+    wrong = {}  # fields of the wrong type, and Timor's L5 inertia (Ixx + Iyy < Izz)
+    for label, change in {
+        "text mass": lambda b: b.update(mass="heavy"),
+        "null mass": lambda b: b.update(mass=None),
+        "ragged inertia": lambda b: b.update(inertia=[[1e-3, 0], [0, 1e-3, 0], [0, 0, 1e-3]]),
+        "unphysical inertia": lambda b: b.update(
+            inertia=np.diag([3.28e-4, 3.28e-4, 7.43e-4]).tolist()
+        ),  # fmt: skip
+    }.items():
+        m = _one(timor_data, "200")
+        change(m["bodies"][0])
+        wrong[label] = m
+    text_torque = _one(timor_data, "200")
+    text_torque["joints"][0]["limits"]["peakTorque"] = "high"
+    body_text = _one(timor_data, "200")
+    body_text["bodies"][0] = "body"
+    joint_text = _one(timor_data, "200")
+    joint_text["joints"][0] = "joint"
     return {
+        "text mass": (wrong["text mass"], r"must be numbers \(mass 'heavy'\)"),
+        "null mass": (wrong["null mass"], r"must be numbers \(mass None\)"),
+        "ragged inertia": (wrong["ragged inertia"], "must be numbers"),
+        "unphysical inertia": (wrong["unphysical inertia"], "triangle inequality A \\+ B >= C"),
+        "text torque": (text_torque, "torque and velocity limits must be numbers.*'high'"),
+        "body text": (body_text, "a body must be an object, got str"),
+        "joint text": (joint_text, "malformed module entry"),
         "missing limits": (no_limits, "without limits"),
         "infinite limits": (inf_limits, "non-finite position limits"),
         "passive joint": (passive, "passive joints"),
@@ -174,8 +199,10 @@ def _broken(timor_data) -> dict[str, tuple[dict, str]]:
 
 @pytest.mark.parametrize(
     "case",
-    ["missing limits", "infinite limits", "passive joint", "three joints", "branching", "loop"],
-)
+    ["missing limits", "infinite limits", "passive joint", "three joints", "branching", "loop",
+     "text mass", "null mass", "ragged inertia", "unphysical inertia", "text torque",
+     "body text", "joint text"],
+)  # fmt: skip
 def test_each_unsupported_reason(tmp_path, timor_data, case):
     mod, reason = _broken(timor_data)[case]
     mod["header"]["name"] = "Broken"

@@ -77,6 +77,59 @@ BAD_MODULES = {
         ),
         r"interface_in.*must be the root",
     ),
+    # the tree (a cycle hung the loader) and every number it reads
+    "cycle": (
+        link().replace(
+            '<link name="interface_out"/>',
+            '<link name="interface_out"/><link name="a"/><link name="b"/>'
+            '<joint name="ab" type="fixed"><parent link="a"/><child link="b"/></joint>'
+            '<joint name="ba" type="fixed"><parent link="b"/><child link="a"/></joint>',
+        ),
+        r"link 'a'.*not reached from the root.*cycle",
+    ),
+    "two_parents": (
+        link().replace(
+            "</robot>",
+            '<joint name="again" type="fixed"><parent link="interface_in"/>'
+            '<child link="tube"/></joint></robot>',
+        ),
+        r"joint 'again'.*'tube' already has the parent joint 'mount'",
+    ),
+    "nan_joint_origin": (
+        link().replace('<origin xyz="0 0 0.3" rpy="0 0 0"/>', '<origin xyz="nan 0 0.3"/>'),
+        r"joint 'out' origin.*non-finite",
+    ),
+    "far_joint_origin": (
+        link().replace('<origin xyz="0 0 0.3" rpy="0 0 0"/>', '<origin xyz="0 0 1e30"/>'),
+        r"joint 'out' origin.*more than 10 m",
+    ),
+    "nan_inertial_origin": (
+        link().replace('<origin xyz="0 0 0.15"/><mass', '<origin xyz="0 nan 0.15"/><mass'),
+        r"link 'tube' inertial origin.*non-finite",
+    ),
+    "nan_radius": (link().replace('radius="0.02"', 'radius="nan"'), r"link 'tube' collision.*nan"),
+    "negative_radius": (link().replace('radius="0.02"', 'radius="-0.02"'), r"size \[-0.02"),
+    "huge_box": (
+        active().replace('<box size="0.03 0.03', '<box size="0.03 300'),
+        r"link 'rotor' collision.*300",
+    ),
+    "nan_collision_origin": (
+        link().replace('<collision><origin xyz="0 0 0.15"/>', '<collision><origin xyz="inf 0 0"/>'),
+        r"link 'tube' collision origin.*non-finite",
+    ),
+    "inertia_triangle": (
+        link().replace(
+            'ixx="0.0004" iyy="0.0004" izz="0.0004"', 'ixx="0.0001" iyy="0.0001" izz="0.0004"'
+        ),  # fmt: skip
+        r"link 'tube' inertial inertia.*triangle inequality",
+    ),
+    "nan_inertia": (link().replace('ixx="0.0004"', 'ixx="nan"'), r"inertia.*non-finite"),
+    "huge_mass": (link().replace('<mass value="0.4"/>', '<mass value="5e6"/>'), r"mass.*5000000"),
+    "huge_limit": (active(lower=-100.0, upper=2.0), r"joint 'q'.*lower=-100.0 rad"),
+    "huge_effort": (
+        active().replace('effort="10"', 'effort="1e9"'),
+        r"joint 'q'.*effort=1000000000.0 N m is more",
+    ),
 }
 
 
@@ -100,6 +153,18 @@ def test_two_joint_module_allowed_when_the_library_says_so(tmp_path):
     lib = load_library(folder)
     assert lib["two"].num_joints == 2
     assert lib.design(["base", "two", "two", "gripper"]).num_joints == 4
+
+
+def test_massless_link_with_geometry_is_reported_at_every_load(tmp_path, caplog):
+    head, rotor = active().split('<link name="rotor">')
+    p = _load_one(tmp_path, "roll", head + '<link name="rotor">' + re.sub(
+        r"<inertial>.*?</inertial>", "", rotor, count=1))  # fmt: skip
+    for _ in range(2):  # parsed, then (with the cache on) from the parse cache
+        caplog.clear()
+        with caplog.at_level("WARNING", logger="modarm_jax.library"):
+            load_module(p)
+        assert any("'rotor'" in r.getMessage() and "weighs nothing" in r.getMessage()
+                   for r in caplog.records)  # fmt: skip
 
 
 def test_effort_is_read_and_optional(tmp_path):
