@@ -29,6 +29,8 @@ __all__ = [
     "write_pickle",
     "to_jsonable",
     "check_int",
+    "check_number",
+    "check_output_file",
     "format_table",
 ]
 
@@ -176,6 +178,42 @@ def check_int(
         rng = f">= {lo}" if hi is None else f"in {lo}..{hi}"
         raise error(f"{field}: must be an integer {rng}, got {value!r}")
     return int(value)
+
+
+def check_number(
+    field: str,
+    value,
+    lo: float | None = None,
+    hi: float | None = None,
+    error: type[ModarmError] = ModarmError,
+    lo_open: bool = False,
+) -> float:
+    """`value` as a float when it is a finite real number (not a bool, not text) in [lo, hi]
+    ((lo, hi] with lo_open), else `error` naming `field` and the value."""
+    ok = not isinstance(value, bool) and isinstance(value, int | float | np.integer | np.floating)
+    ok = ok and bool(np.isfinite(value))
+    if ok and lo is not None:
+        ok = value > lo if lo_open else value >= lo
+    if ok and hi is not None:
+        ok = value <= hi
+    if not ok:
+        left = "(" if lo_open else "["
+        rng = f" in {left}{lo}, {hi}]" if lo is not None and hi is not None else (
+            f" {'>' if lo_open else '>='} {lo}" if lo is not None else
+            (f" <= {hi}" if hi is not None else ""))  # fmt: skip
+        raise error(f"{field}: must be a finite number{rng}, got {value!r}")
+    return float(value)
+
+
+def check_output_file(field: str, path, error: type[ModarmError] = ModarmError) -> Path:
+    """A file path to write to, checked before any work: not a folder, in a folder that
+    exists (else `error` naming `field` and the path)."""
+    p = Path(path)
+    if p.is_dir():
+        raise error(f"{field}: {p} is a folder; give a file path")
+    if not p.parent.is_dir():
+        raise error(f"{field}: the folder {p.parent} does not exist")
+    return p
 
 
 def format_table(rows: Sequence[Sequence], sep: str = "  ", md: bool = False) -> str:

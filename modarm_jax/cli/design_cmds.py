@@ -21,7 +21,7 @@ from modarm_jax.cli.options import (
     with_payload_from_args,
 )
 from modarm_jax.errors import ModarmError
-from modarm_jax.host import format_table
+from modarm_jax.host import check_output_file, format_table
 from modarm_jax.objective import NMAX
 
 SEARCH_FILES = ["design.json", "arm.urdf", "arm.xml", "result.json", "report.md"]
@@ -118,7 +118,8 @@ def cmd_check(args) -> int:
     from modarm_jax.tasks import load_tasks
 
     cfg = ik_config_from_args(args)
-
+    if args.json:
+        check_output_file("--json", args.json)
     lib = library_from_args(args)
     design = load_design(args.design, lib)
     tasks = with_payload_from_args(args, load_tasks(args.tasks))

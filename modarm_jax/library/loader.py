@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from modarm_jax.errors import DesignError, LibraryError
-from modarm_jax.host import read_json
+from modarm_jax.host import check_int, read_json
 from modarm_jax.library.modules import GENDERS, IN_LINK, TOOL_LINK, Connector, Design, Module
 from modarm_jax.library.urdf import load_module
 from modarm_jax.objective import NMAX
@@ -92,7 +92,13 @@ class Library:
         end-effector, at most NMAX modules; `complete` also requires an end-effector last."""
         if isinstance(names, str):
             raise DesignError(f"design must be a list of module names, got the string {names!r}")
+        if not isinstance(names, Sequence):
+            raise DesignError(f"design must be a list of module names, got {names!r}")
         names = tuple(names)
+        for i, n in enumerate(names):
+            if not isinstance(n, str):
+                raise DesignError(f"design: modules[{i}]: expected a module name (a string), "
+                                  f"got {n!r}")  # fmt: skip
         if not names:
             raise DesignError("design is empty: it must start with a base module")
         if len(names) > NMAX:
@@ -225,11 +231,8 @@ def load_library(path: str | Path = "library") -> Library:
         if unknown:
             raise LibraryError(f"{manifest}: unknown field {unknown[0]!r} (known: "
                                f"{', '.join(MANIFEST_KEYS)})")  # fmt: skip
-    max_joints = settings.get("max_joints_per_module", 1)
-    if isinstance(max_joints, bool) or not isinstance(max_joints, int) or max_joints < 1:
-        raise LibraryError(
-            f"{manifest}: max_joints_per_module must be an integer >= 1, got {max_joints!r}"
-        )
+    field = f"{manifest}: max_joints_per_module"
+    max_joints = check_int(field, settings.get("max_joints_per_module", 1), 1, error=LibraryError)
     files = sorted(path.glob("*.urdf"))
     if not files:
         raise LibraryError(f"{path}: no *.urdf module files in the library folder")

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from modarm_jax.errors import ModarmError
-from modarm_jax.host import read_input_text
+from modarm_jax.host import check_number, read_input_text
 from modarm_jax.rl import PRESETS, EnvParams, HParams, TrainConfig, hparams_for_tasks
 from modarm_jax.rl import dqn as dqn
 from modarm_jax.tasks import load_tasks
@@ -301,9 +301,9 @@ def _eval_value(file: Path, here: Path, k: str, v):
         if not isinstance(v, int) or isinstance(v, bool) or v < low:
             raise SweepError(f"{file}: [eval] {k} = {v!r}: expected an integer >= {low}")
         return v
-    if not _is_num(v) or v < 0:
-        raise SweepError(f"{file}: [eval] {k} = {v!r}: expected a number >= 0")
-    return float(v)
+    if k == "p_o":  # an obstacle probability per grid cell
+        return check_number(f"{file}: [eval] p_o", v, 0.0, 1.0, SweepError)
+    return check_number(f"{file}: [eval] {k}", v, 0.0, None, SweepError, lo_open=True)
 
 
 def _eval_spec(file: Path, data: dict, here: Path) -> EvalSpec:

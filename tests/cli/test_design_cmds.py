@@ -52,3 +52,28 @@ def test_export_writes_loadable_files(tmp_path, capsys):
     assert m.njnt == 5 and mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tool") >= 0
     u = yourdfpy.URDF.load(str(urdf), load_meshes=False)
     assert "tool" in u.link_map and len(u.actuated_joint_names) == 5
+
+
+def test_check_refuses_bad_input_before_any_work(tmp_path, capsys, monkeypatch):
+    """Each a one-line error and exit 2, before evaluate runs (it is replaced by a failure)."""
+    import modarm_jax.reach as reach
+
+    def boom(*a, **k):
+        raise AssertionError("evaluated before the input was checked")
+
+    monkeypatch.setattr(reach, "evaluate", boom)
+    listed = tmp_path / "listed.json"
+    listed.write_text('{"modules": ["base_pedestal", ["elbow"], "gripper"]}')
+    cases = [
+        ([str(ROOT / DEMO_DESIGN), "--json", str(tmp_path / "no" / "x.json")],
+         f"--json: the folder {tmp_path / 'no'} does not exist"),
+        ([str(ROOT / DEMO_DESIGN), "--json", str(tmp_path)], "is a folder; give a file path"),
+        ([str(listed)], "modules[1]: expected a module name (a string), got ['elbow']"),
+        ([str(ROOT / DEMO_DESIGN), "--payload", "-2"], "--payload: a payload must be 0..100 kg"),
+        ([str(ROOT / DEMO_DESIGN), "--restarts", "0"], "--restarts: must be an integer >= 1"),
+    ]  # fmt: skip
+    for argv, message in cases:
+        design, *rest = argv
+        assert main(["check", design, str(ROOT / DEMO_TASKS), *rest]) == 2, argv
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, err

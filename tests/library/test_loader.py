@@ -57,7 +57,10 @@ def test_library_json_fields_and_robot_names(tmp_path, caplog):
     )
     for text, pattern in (
         ('{"conectors": {}}', r"library.json: unknown field 'conectors'"),
-        ('{"max_joints_per_module": true}', r"max_joints_per_module must be an integer.*True"),
+        (
+            '{"max_joints_per_module": true}',
+            r"max_joints_per_module: must be an integer >= 1, got True",
+        ),
     ):
         (folder / "library.json").write_text(text)
         with pytest.raises(LibraryError, match=pattern):
@@ -75,6 +78,12 @@ def test_library_json_fields_and_robot_names(tmp_path, caplog):
 
 def test_design_errors(tiny_library):
     lib = tiny_library
+    with pytest.raises(DesignError, match=r"modules\[1\]: expected a module name.*\['roll'\]"):
+        lib.design(["base", ["roll"], "gripper"])
+    with pytest.raises(DesignError, match=r"modules\[1\]: expected a module name.*\{'b': 1\}"):
+        lib.design(["base", {"b": 1}, "gripper"])
+    with pytest.raises(DesignError, match="must be a list of module names, got None"):
+        lib.design(None)
     with pytest.raises(DesignError, match=r"unknown module name 'elbowz'"):
         lib.design(["base", "elbowz", "gripper"])
     with pytest.raises(DesignError, match=r"must start with a base.*'roll'"):

@@ -49,6 +49,22 @@ BAD = [
     ("[grid]\nseed = [1, 2]\n", "seeds = ..."),
     ("[eval]\ntask = 3\n[grid]\ngamma = [0.9]\n", "task"),
     ('[eval]\ntasks = "missing.json"\n[grid]\ngamma = [0.9]\n', "missing.json"),
+    (
+        "[eval]\np_o = 5.0\n[grid]\ngamma = [0.9]\n",
+        "[eval] p_o: must be a finite number in [0.0, 1.0], got 5.0",
+    ),
+    (
+        "[eval]\neps_p = 0\n[grid]\ngamma = [0.9]\n",
+        "[eval] eps_p: must be a finite number > 0.0, got 0",
+    ),
+    (
+        '[eval]\neps_n = "big"\n[grid]\ngamma = [0.9]\n',
+        "[eval] eps_n: must be a finite number > 0.0, got 'big'",
+    ),
+    (
+        "[eval]\neps_n = nan\n[grid]\ngamma = [0.9]\n",
+        "[eval] eps_n: must be a finite number > 0.0, got nan",
+    ),
     ('[plot]\nheatmap = ["gamma", "beta"]\n[grid]\ngamma = [0.9]\n', "'beta'"),
     ("[grid]\nnum_envs = [8]\nreplay_capacity = [4]\n", "replay_capacity"),
     ("name = 'x'\n[grid\n", "not valid TOML"),
