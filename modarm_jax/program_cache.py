@@ -196,6 +196,34 @@ def fold_in(key, data: int):
     return call("random_fold_in", jax.random.fold_in, (key, np.uint32(data)))
 
 
+def as_key(key, field: str = "key"):
+    """A PRNG key from what the public functions accept: None (seed 0), an int seed (not a
+    bool, |seed| < 2^63), a typed key (jax.random.key) or a raw key (jax.random.PRNGKey: uint32
+    [2]); anything else is a ModarmError naming `field` and the value, before any jit."""
+    import numpy as np
+
+    from modarm_jax.errors import ModarmError
+
+    if key is None:
+        return prng_key(0)
+    if isinstance(key, int | np.integer) and not isinstance(key, bool | np.bool_):
+        if not -(2**63) <= int(key) < 2**63:
+            raise ModarmError(f"{field}: an int seed must be within 64 bits, got {key}")
+        return prng_key(int(key))
+    dtype, shape = getattr(key, "dtype", None), getattr(key, "shape", None)
+    if dtype is not None:
+        import jax
+
+        if jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key) and shape == ():
+            return key
+        if np.dtype(dtype) == np.uint32 and tuple(shape) == (2,):
+            return key
+    raise ModarmError(
+        f"{field}: expected a PRNG key (jax.random.key(seed) or jax.random.PRNGKey(seed)) or an "
+        f"int seed, got {type(key).__name__} {key!r}"
+    )
+
+
 def prng_key(seed: int):
     """jax.random.PRNGKey(seed) through a kept program (seeds of 32 bits; others directly)."""
     import jax

@@ -13,6 +13,7 @@ from modarm_jax.compiler.mjcf import write_mjcf
 from modarm_jax.compiler.template import compile_chain
 from modarm_jax.compiler.urdf_export import write_urdf
 from modarm_jax.errors import DesignError
+from modarm_jax.host import check_output_file
 from modarm_jax.kinematics import NUM_SLOTS, Chain, fk
 from modarm_jax.library import Library, as_design
 
@@ -36,7 +37,15 @@ def forward_kinematics(library: Library, design, q) -> tuple[jax.Array, jax.Arra
     """Tool position [m] and tool direction (z-axis) of a design at joint angles q [..., N_J]
     [rad] (N_J = design.num_joints, chain order), batched over the leading axes of q."""
     d = as_design(library, design)
-    q = jnp.asarray(q, jnp.float32)
+    try:
+        q_host = np.asarray(q, np.float64)
+    except (TypeError, ValueError):
+        raise DesignError(f"q: expected joint angles [rad] as numbers, got {q!r}") from None
+    bad = np.argwhere(~np.isfinite(q_host))
+    if bad.size:
+        idx = tuple(int(i) for i in bad[0])
+        raise DesignError(f"q: non-finite joint value {q_host[idx]} at index {list(idx)}")
+    q = jnp.asarray(q_host, jnp.float32)
     if q.shape[-1:] != (d.num_joints,):
         raise DesignError(
             f"q has {q.shape[-1:] and q.shape[-1]} joint values, design {list(d.names)} has "
@@ -52,9 +61,11 @@ def forward_kinematics(library: Library, design, q) -> tuple[jax.Array, jax.Arra
 
 def export_mjcf(library: Library, design, path, obstacles=None) -> Path:
     """Write the assembled arm as MJCF: site `tool`, hinges in chain order (= order of q)."""
+    check_output_file("path", path, DesignError)
     return write_mjcf(as_design(library, design), path, obstacles=obstacles)
 
 
 def export_urdf(library: Library, design, path) -> Path:
     """Write the assembled arm as one URDF ending in link `tool`; revolute joints in chain order."""
+    check_output_file("path", path, DesignError)
     return write_urdf(as_design(library, design), path)

@@ -204,13 +204,11 @@ def _keys(
 ) -> tuple[int | None, tuple[jax.Array, jax.Array, jax.Array], np.random.Generator]:
     """The seed to report (None for a key given as a key; key None: seed 0), the keys of the
     scorer, the final check and the diagnosis, and the host generator of the method."""
-    if isinstance(key, int | np.integer):
+    if isinstance(key, int | np.integer) and not isinstance(key, bool):
         seed: int | None = int(key)
-        key = program_cache.prng_key(seed)
-    elif key is None:
-        seed, key = 0, program_cache.prng_key(0)
     else:
-        seed = None
+        seed = 0 if key is None else None
+    key = program_cache.as_key(key)
     k_search, k_final, k_diag, k_rng = program_cache.split(key, 4)
     draw = program_cache.call("rng_seed", _rng_seed, (k_rng,))
     rng = np.random.default_rng(np.asarray(draw))

@@ -16,7 +16,7 @@ import jax
 import numpy as np
 
 from modarm_jax import program_cache
-from modarm_jax.errors import ModarmError
+from modarm_jax.errors import ModarmError, TaskError
 from modarm_jax.host import tree_take
 from modarm_jax.ik import (
     Boxes,
@@ -148,10 +148,13 @@ def evaluate(
     fixed_shapes: keep the full padded sphere count instead of its bucket (one program per slot
     count whatever the designs; for many small calls, e.g. every search's final check).
     """
+    if not isinstance(tasks, Tasks):
+        raise TaskError(f"tasks: expected Tasks (load_tasks, make_tasks or sample_tasks), got "
+                        f"{type(tasks).__name__}")  # fmt: skip
     ds = as_designs(library, designs)
     if chains is None:
         chains = _design_chains(ds, num_slots, fixed_shapes)
-    key = program_cache.prng_key(0) if key is None else key
+    key = program_cache.as_key(key)
     cfg = with_constraints(ik_config or DEFAULT_IK, constraints)
     if cfg.torques:
         warn_without_efforts(library)

@@ -11,7 +11,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from modarm_jax.errors import TaskError, WorkspaceError
+from modarm_jax import program_cache
+from modarm_jax.errors import ModarmError, TaskError, WorkspaceError
 from modarm_jax.host import check_int, read_json
 from modarm_jax.tasks import (
     BASE_KEEPOUT,
@@ -95,12 +96,12 @@ def parse_region(value, field: str = "region") -> np.ndarray:
 
 
 def as_key(key) -> jax.Array:
-    """A PRNG key from a key, an int seed, or None (seed 0)."""
-    if key is None:
-        return jax.random.PRNGKey(0)
-    if isinstance(key, int | np.integer) and not isinstance(key, bool):
-        return jax.random.PRNGKey(int(key))
-    return key
+    """A PRNG key from a key, an int seed, or None (seed 0): program_cache.as_key, whose
+    ModarmError becomes a WorkspaceError."""
+    try:
+        return program_cache.as_key(key)
+    except ModarmError as e:
+        raise WorkspaceError(str(e)) from None
 
 
 def stage_keys(key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:

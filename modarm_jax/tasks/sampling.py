@@ -7,6 +7,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from modarm_jax import program_cache
+from modarm_jax.errors import TaskError
+from modarm_jax.host import check_int, check_number
 from modarm_jax.tasks.obstacles import BASE_KEEPOUT, CELL, GRID_SHAPE, TASK_SPACE_LO
 from modarm_jax.tasks.task_set import Tasks, make_tasks
 
@@ -33,8 +36,10 @@ def sample_tasks(
 ) -> Tasks:
     """n random tasks: targets uniform in [lo, hi] [m], directions uniform on the sphere (or the
     given fixed unit `direction`), each grid cell occupied with probability p_o, never a cell
-    overlapping the base nor the target's cell."""
-    kp, kd, ko = jax.random.split(key, 3)
+    overlapping the base nor the target's cell. key: PRNG key or int seed."""
+    n = check_int("n", n, 1, error=TaskError)
+    p_o = check_number("p_o", p_o, 0.0, 1.0, TaskError)
+    kp, kd, ko = jax.random.split(program_cache.as_key(key), 3)
     pos = np.asarray(jax.random.uniform(kp, (n, 3), minval=jnp.asarray(lo), maxval=jnp.asarray(hi)))
     if direction is None:
         d = np.asarray(jax.random.normal(kd, (n, 3)), dtype=np.float64)
