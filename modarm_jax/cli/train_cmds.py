@@ -91,7 +91,8 @@ def add_parsers(subparsers) -> None:
                    "same 15k env steps; tiny: a smoke test")  # fmt: skip
     s.add_argument("--algo", choices=[*ALGOS, "all"], default="ddqn_per",
                    help="all: the three into OUT/<algo>/, figures side by side in OUT/")  # fmt: skip
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=int, default=None,
+                   help="PRNG seed (default 0, or the run's when resuming)")  # fmt: skip
     s.add_argument("--out", required=True, help="run folder (resumed when it holds a checkpoint)")
     s.add_argument("--tasks", help="train on the tasks of this task JSON (default: random tasks)")
     s.add_argument("--no-resume", dest="resume", action="store_false",

@@ -37,6 +37,15 @@ class Checkpoint:
     seed: int
     state: TrainState | None
     tasks: str | None = None  # fingerprint of the training tasks (None: random tasks)
+    library_hash: str | None = None  # library_fingerprint (None: a run written without it)
+
+
+def library_fingerprint(library: Library) -> str:
+    """A short hash of the library's modules: each name and its URDF's bytes."""
+    h = hashlib.sha256()
+    for m in sorted(library.modules, key=lambda m: m.name):
+        h.update(m.name.encode() + b"\0" + Path(m.path).read_bytes() + b"\0")
+    return h.hexdigest()[:16]
 
 
 def tasks_fingerprint(tasks) -> str | None:
@@ -50,13 +59,14 @@ def tasks_fingerprint(tasks) -> str | None:
 
 
 def write_config(out: Path, config, hp, library: Library, seed: int, tasks=None) -> None:
-    """Write `out`/config.json: TrainConfig, HParams, library folder and module names, seed,
-    the tasks' fingerprint and the JAX version."""
+    """Write `out`/config.json: TrainConfig, HParams, library folder, module names and the
+    fingerprint of their URDFs, seed, the tasks' fingerprint and the JAX version."""
     meta = {
         "config": dataclasses.asdict(config),
         "hparams": to_jsonable(hp),
         "library": str(Path(library.path).resolve()),
         "modules": list(library.names),
+        "library_hash": library_fingerprint(library),
         "seed": seed,
         "tasks": tasks_fingerprint(tasks),
         "jax": jax.__version__,
@@ -80,7 +90,7 @@ def _read_config(path: Path) -> Checkpoint:
         hp = _hparams_from_json(dict(meta["hparams"]))
         return Checkpoint(
             path, config, hp, Path(meta["library"]), list(meta["modules"]), int(meta["seed"]),
-            None, meta.get("tasks"),
+            None, meta.get("tasks"), meta.get("library_hash"),
         )  # fmt: skip
     except (ValueError, KeyError, TypeError) as e:
         raise ModarmError(f"{cfg_file}: malformed run configuration ({e!r})") from None

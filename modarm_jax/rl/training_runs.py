@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -22,10 +23,16 @@ import numpy as np
 from flax import serialization
 
 from modarm_jax.errors import ModarmError
-from modarm_jax.host import atomic_write
+from modarm_jax.host import atomic_write, check_int
 from modarm_jax.ik import IKConfig
 from modarm_jax.library import Library, default_library_path, load_library
-from modarm_jax.rl.checkpoints import Checkpoint, load_checkpoint, tasks_fingerprint, write_config
+from modarm_jax.rl.checkpoints import (
+    Checkpoint,
+    library_fingerprint,
+    load_checkpoint,
+    tasks_fingerprint,
+    write_config,
+)
 from modarm_jax.rl.design_env import make_design_env
 from modarm_jax.rl.env import Env
 from modarm_jax.rl.learner import HParams, TrainConfig, TrainState, run_training
@@ -55,7 +62,7 @@ def _append_metrics(path: Path, metrics: dict, first_step: int) -> None:
     new = not path.exists()
     n = len(np.asarray(metrics["loss"]))
     with open(path, "a", newline="") as f:
-        w = csv.writer(f)
+        w = csv.writer(f, lineterminator="\n")
         if new:
             w.writerow(METRIC_FIELDS)
         for i in range(n):
@@ -70,7 +77,7 @@ def _append_metrics(path: Path, metrics: dict, first_step: int) -> None:
 def _append_rounds(path: Path, summary: dict) -> None:
     new = not path.exists()
     with open(path, "a", newline="") as f:
-        w = csv.writer(f)
+        w = csv.writer(f, lineterminator="\n")
         if new:
             w.writerow(ROUND_FIELDS)
         w.writerow([f"{float(summary[k]):.6g}" for k in ROUND_FIELDS])
@@ -79,14 +86,28 @@ def _append_rounds(path: Path, summary: dict) -> None:
 
 
 def _truncate_csv(path: Path, max_step: int) -> None:
-    """Drop rows written after the checkpoint (a run interrupted between metrics and state)."""
+    """Drop the rows written after the checkpoint (a run interrupted between metrics and
+    state) and a torn last row (a kill while writing it; said on stderr). metrics.csv keys its
+    rows on the step; rounds.csv keeps as many rows as the checkpoint has rounds of steps."""
     if not path.exists():
         return
     rows = list(csv.reader(path.read_text().splitlines()))
     if not rows:
         return
-    keep = [rows[0]] + [r for r in rows[1:] if r and int(float(r[0])) <= max_step]
+    whole = [r for r in rows[1:] if len(r) == len(rows[0]) and all(_is_number(x) for x in r)]
+    torn = len(rows) - 1 - len(whole)
+    if torn:
+        print(f"modarm: {path}: dropped {torn} torn row(s) (an interrupted write)", file=sys.stderr)
+    keep = [rows[0]] + [r for r in whole if int(float(r[0])) <= max_step]
     atomic_write(path, ("\n".join(",".join(r) for r in keep) + "\n").encode())
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 # ------------------------------------------------------------------------------ set-up
@@ -114,6 +135,11 @@ def _check_resumable(out: Path, library: Library, config: TrainConfig | None, ta
         raise ModarmError(
             f"{out}: the checkpoint was trained on another library ({ck.library_path}: "
             f"{ck.module_names}); use another --out or --no-resume"
+        )
+    if ck.library_hash is not None and ck.library_hash != library_fingerprint(library):
+        raise ModarmError(
+            f"{out}: the checkpoint was trained on modules of the same names but other URDFs "
+            f"({ck.library_path}); use another --out or --no-resume"
         )
     if ck.tasks != tasks_fingerprint(tasks):
         raise ModarmError(
@@ -192,7 +218,7 @@ def train_design(
     library: Library | str | Path | None = None,
     config: TrainConfig | None = None,
     hparams: HParams | None = None,
-    seed: int = 0,
+    seed: int | None = None,
     resume: bool = True,
     progress: bool = True,
     checkpoint_every_s: float = 10.0,
@@ -203,7 +229,8 @@ def train_design(
     metrics.csv and rounds.csv into `out` (see the module docstring). Returns the Checkpoint
     (state not loaded).
 
-    config/hparams None: the `paper` preset. With resume=True and a checkpoint in `out`,
+    config/hparams None: the `paper` preset. seed: the run's PRNG seed (None: 0, or the
+    checkpoint's when resuming; another seed than the checkpoint's is refused). With resume=True and a checkpoint in `out`,
     training continues from it (bitwise the same result as an uninterrupted run); the config
     must then be the same except num_rounds (which may grow to train longer), the library the
     same modules and `tasks` the same tasks. A finished run is returned as it is.
@@ -218,8 +245,12 @@ def train_design(
     have = resume and (out / "checkpoint.msgpack").exists() and (out / "config.json").exists()
     if have:
         ck = _check_resumable(out, library, config, tasks)
+        if seed is not None and seed != ck.seed:
+            raise ModarmError(f"{out}: holds a run with seed {ck.seed}, not {seed}; use another "
+                              "--out or --no-resume")  # fmt: skip
         config = ck.config if config is None else config
         hparams, seed = ck.hparams, ck.seed
+    seed = 0 if seed is None else check_int("seed", seed, 0)
     config = config or PRESETS["paper"][0]
     hparams = hparams or PRESETS["paper"][1]
     if tasks is not None and not have:

@@ -92,8 +92,10 @@ def test_resume_gives_bitwise_the_uninterrupted_run(interrupted_run, full_run):
     assert int(b.step) == int(a.step)
     jax.tree.map(np.testing.assert_array_equal, a.params, b.params)
     jax.tree.map(np.testing.assert_array_equal, a.target_params, b.target_params)
-    # same seed, same metrics (the resumed run's rows equal the uninterrupted run's)
-    assert (out / "metrics.csv").read_text() == (full_run / "metrics.csv").read_text()
+    # same seed, same metrics (the resumed run's rows equal the uninterrupted run's), bytes
+    # too: one line ending throughout
+    assert (out / "metrics.csv").read_bytes() == (full_run / "metrics.csv").read_bytes()
+    assert b"\r" not in (out / "rounds.csv").read_bytes()
 
     def rounds(d):  # all but steps_per_s (wall-clock)
         return [r.rsplit(",", 1)[0] for r in (d / "rounds.csv").read_text().splitlines()]
@@ -171,3 +173,35 @@ def test_ddqn_search_trains_on_the_spot(tiny_library):
     tiny_library.design(r.design)
     assert r.train_time > 0 and r.checkpoint is None
     assert any("trained on these tasks" in n for n in r.notes)
+
+
+def test_resume_refuses_another_seed_and_changed_urdfs(full_run, tiny_library, tmp_path, capsys):
+    """Nothing in the run folder changes: the refusals come before anything is written."""
+    import shutil
+
+    before = {f.name: f.read_bytes() for f in full_run.iterdir() if f.is_file()}
+    assert main(["--library", str(tiny_library.path), "train", "--preset", "tiny", "--algo",
+                 ALGO, "--seed", "1", "--out", str(full_run), "--no-progress"]) == 2  # fmt: skip
+    assert "holds a run with seed 0, not 1" in capsys.readouterr().err
+    changed = tmp_path / "lib"
+    shutil.copytree(tiny_library.path, changed)
+    roll = changed / "roll.urdf"
+    roll.write_text(roll.read_text().replace('<mass value="1.0"/>', '<mass value="1.2"/>'))
+    assert roll.read_text() != (tiny_library.path / "roll.urdf").read_text()
+    assert main(["--library", str(changed), "train", "--preset", "tiny", "--algo", ALGO,
+                 "--out", str(full_run), "--no-progress"]) == 2  # fmt: skip
+    assert "same names but other URDFs" in capsys.readouterr().err
+    assert {f.name: f.read_bytes() for f in full_run.iterdir() if f.is_file()} == before
+
+
+def test_torn_rows_are_dropped_and_said(tmp_path, capsys):
+    """A kill while a row is written leaves it torn: the resume drops it (and the rows past
+    the checkpoint) and says so on stderr."""
+    path = tmp_path / "metrics.csv"
+    path.write_text("step,loss\n1,0.5\n2,0.25\n3,0.125\n4")
+    training_runs._truncate_csv(path, 2)
+    assert path.read_text() == "step,loss\n1,0.5\n2,0.25\n"
+    assert "dropped 1 torn row" in capsys.readouterr().err
+    path.write_text("step,loss\n1,0.5\n2,0.2")  # torn inside a number: a whole row, kept
+    training_runs._truncate_csv(path, 5)
+    assert path.read_text() == "step,loss\n1,0.5\n2,0.2\n"
