@@ -56,6 +56,7 @@ CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.bad_input
 def test_bad_argument_is_a_modarm_error_before_compiling(tiny_library, no_compile, case):
     call, message = CASES[case]
     with pytest.raises(M.ModarmError) as info:
@@ -63,6 +64,7 @@ def test_bad_argument_is_a_modarm_error_before_compiling(tiny_library, no_compil
     assert message in str(info.value)
 
 
+@pytest.mark.bad_input
 def test_export_onto_a_folder_is_refused(tiny_library, tmp_path):
     for export in (M.export_mjcf, M.export_urdf):
         with pytest.raises(M.ModarmError, match="is a folder; give a file path"):

@@ -43,6 +43,7 @@ def _bad(tmp_path, case: str):
 
 @pytest.mark.parametrize("case", ["not UTF-8", "directory", "FIFO", "missing"])
 @pytest.mark.parametrize("reader", sorted(READERS))
+@pytest.mark.bad_input
 def test_bad_input_files_name_the_path(tmp_path, tiny_library, reader, case):
     path, message = _bad(tmp_path, case)
     with pytest.raises(ModarmError, match=message) as info:
@@ -51,6 +52,7 @@ def test_bad_input_files_name_the_path(tmp_path, tiny_library, reader, case):
 
 
 @pytest.mark.parametrize("case", ["not UTF-8", "directory", "FIFO"])
+@pytest.mark.bad_input
 def test_a_bad_library_json_names_it(tmp_path, case):
     folder = write_library(tmp_path / "lib")
     (folder / "library.json").unlink(missing_ok=True)

@@ -69,6 +69,7 @@ def test_static_and_shapes_make_their_own_entries(cache):
     assert len(list(cache.glob("affine-*.bin"))) == 3
 
 
+@pytest.mark.bad_input
 def test_torn_entry_is_compiled_again(cache):
     args = _args()
     want = program_cache.call("affine", affine, args)

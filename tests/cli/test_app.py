@@ -13,6 +13,7 @@ DEMO_DESIGN = "experiments/tasks/demo_design.json"
 DEMO_TASKS = "experiments/tasks/demo_tasks.json"
 
 
+@pytest.mark.bad_input
 def test_errors_are_one_line_messages(tmp_path, capsys):
     bad = tmp_path / "design.json"
     bad.write_text(json.dumps({"modules": ["shoulder", "gripper"]}))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import mujoco
+import pytest
 import yourdfpy
 from helpers import ROOT
 
@@ -54,6 +55,7 @@ def test_export_writes_loadable_files(tmp_path, capsys):
     assert "tool" in u.link_map and len(u.actuated_joint_names) == 5
 
 
+@pytest.mark.bad_input
 def test_check_refuses_bad_input_before_any_work(tmp_path, capsys, monkeypatch):
     """Each a one-line error and exit 2, before evaluate runs (it is replaced by a failure)."""
     import modarm_jax.reach as reach

@@ -66,6 +66,7 @@ def test_cli_task_file(tmp_path, capsys):
         (["--payload", "nan"], "--payload: a payload must be 0..100 kg, got nan"),
     ],
 )
+@pytest.mark.bad_input
 def test_cli_bad_input_names_field_and_value(no_jit, capsys, argv, message):
     rc = main(["--library", str(ROOT / "library"), "evaluate",
                str(ROOT / "experiments/tasks/demo_design.json"), "--no-progress", *argv])  # fmt: skip

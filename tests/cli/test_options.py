@@ -27,6 +27,7 @@ def test_cli_defaults_are_the_engine_defaults():
     [(["--restarts", "0"], "--restarts"), (["--restarts", "-3"], "--restarts"),
      (["--stage2-restarts", "-1"], "--stage2-restarts"), (["--iterations", "0"], "--iterations")],
 )  # fmt: skip
+@pytest.mark.bad_input
 def test_bad_ik_options_name_the_option(argv, field):
     p = argparse.ArgumentParser()
     options.add_ik_options(p)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import pytest
 from helpers import ROOT
 
 from modarm_jax.cli import main, sweep_cmd
@@ -29,6 +30,7 @@ def test_add_parser_wires_the_sweep_command_into_a_cli():
     assert args.backend == "ray" and args.address == "auto" and args.block == 4
 
 
+@pytest.mark.bad_input
 def test_cli_bad_grid_exits_2_with_the_message(tmp_path, capsys):
     path = _grid(tmp_path, '[grid]\nalgo = ["sarsa"]\n')
     assert main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2

@@ -18,6 +18,7 @@ from modarm_jax.library import load_design
 from modarm_jax.tasks import tasks_to_json
 
 
+@pytest.mark.bad_input
 def test_exhaustive_refuses_a_space_larger_than_the_budget(tiny_library, tasks):
     n = count_designs(tiny_library, 8)
     with pytest.raises(ModarmError, match=f"{n} designs of up to 8 modules exceed the budget 100"):
@@ -89,6 +90,7 @@ def test_cli_search_writes_all_files(tiny_library, tasks, tmp_path, capsys):
     assert "## Tasks" in (out / "report.md").read_text()
 
 
+@pytest.mark.bad_input
 def test_bad_task_file_names_the_field(tiny_library, tmp_path, capsys):
     from modarm_jax.cli import main
 

@@ -38,6 +38,7 @@ def test_user_folder_loads_like_the_bundled_one(tmp_path):
     assert d.mass == pytest.approx(2.0 + 1.5 + 0.4 + 1.5 + 0.35)
 
 
+@pytest.mark.bad_input
 def test_library_folder_errors(tmp_path):
     with pytest.raises(LibraryError, match="does not exist"):
         load_library(tmp_path / "nope")
@@ -49,6 +50,7 @@ def test_library_folder_errors(tmp_path):
         load_library(folder)
 
 
+@pytest.mark.bad_input
 def test_library_json_fields_and_robot_names(tmp_path, caplog):
     """An unknown library.json field (a typo) and a boolean joint count are refused; two files
     declaring one robot name are refused, a robot name other than the file name is reported."""
@@ -76,6 +78,7 @@ def test_library_json_fields_and_robot_names(tmp_path, caplog):
     assert any("differs from the file name" in r.getMessage() for r in caplog.records)
 
 
+@pytest.mark.bad_input
 def test_design_errors(tiny_library):
     lib = tiny_library
     with pytest.raises(DesignError, match=r"modules\[1\]: expected a module name.*\['roll'\]"):
@@ -111,6 +114,7 @@ def test_libraries_without_rules_are_unchanged(tiny_library):
     assert tiny_library.can_follow("gripper", "base")
 
 
+@pytest.mark.bad_input
 def test_hand_written_rules_and_their_errors(tmp_path):
     folder = write_library(tmp_path / "lib")
     rules = {"connectors": {"bend_90": {"out": {"type": "iso", "size": 50, "gender": "male"}},

@@ -127,6 +127,7 @@ def test_tool_pose_equals_the_timor_chain(lib, timor_data, rot, tool_pose, ids):
     np.testing.assert_allclose(R, want[:3, :3], atol=2e-5)
 
 
+@pytest.mark.bad_input
 def test_unsupported_modules_are_named(tmp_path, timor_json, timor_data):
     out = tmp_path / "lib"
     with pytest.raises(LibraryError) as info:
@@ -203,6 +204,7 @@ def _broken(timor_data) -> dict[str, tuple[dict, str]]:
      "text mass", "null mass", "ragged inertia", "unphysical inertia", "text torque",
      "body text", "joint text"],
 )  # fmt: skip
+@pytest.mark.bad_input
 def test_each_unsupported_reason(tmp_path, timor_data, case):
     mod, reason = _broken(timor_data)[case]
     mod["header"]["name"] = "Broken"

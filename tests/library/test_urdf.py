@@ -134,6 +134,7 @@ BAD_MODULES = {
 
 
 @pytest.mark.parametrize("case", sorted(BAD_MODULES))
+@pytest.mark.bad_input
 def test_malformed_module_names_file_element_value(tmp_path, case):
     text, pattern = BAD_MODULES[case]
     p = _load_one(tmp_path, case, text)
@@ -155,6 +156,7 @@ def test_two_joint_module_allowed_when_the_library_says_so(tmp_path):
     assert lib.design(["base", "two", "two", "gripper"]).num_joints == 4
 
 
+@pytest.mark.bad_input
 def test_massless_link_with_geometry_is_reported_at_every_load(tmp_path, caplog):
     head, rotor = active().split('<link name="rotor">')
     p = _load_one(tmp_path, "roll", head + '<link name="rotor">' + re.sub(

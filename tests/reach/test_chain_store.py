@@ -52,6 +52,7 @@ def test_other_content_or_slots_make_other_entries(library, store):
     assert len(list(store.glob("*.pickle"))) == 3
 
 
+@pytest.mark.bad_input
 def test_torn_entry_is_compiled_again(library, store):
     design = library.design(NAMES)
     want = chain_store.stored_chain(design, 8)

@@ -136,6 +136,7 @@ def test_chain_cache_is_per_module_object(library):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+@pytest.mark.bad_input
 def test_physical_checks_bad_settings_and_a_library_without_efforts(tmp_path):
     """A library whose joints carry no effort says so once (the torque check passes
     everything); a malformed self_margin or constraints value is a ModarmError."""

@@ -202,6 +202,7 @@ def test_two_devices_match_one_device(run, fk_targets, tmp_path):
         ({"payload": [1.0, 2.0]}, "payload"),  # not one per target
     ],
 )
+@pytest.mark.bad_input
 def test_bad_arguments_raise_before_jit(library, no_jit, kw, field):
     kw = {"targets": 10, **kw}
     targets = kw.pop("targets")

@@ -11,6 +11,7 @@ from modarm_jax.rl import ENV_IK_CONFIG, PRESETS, HParams, hparams_for_tasks, pr
 from modarm_jax.tasks import make_tasks
 
 
+@pytest.mark.bad_input
 def test_preset_overrides_and_refusals():
     config, hp = preset("tiny", algo="dqn", num_rounds=2)
     assert config.algo == "dqn" and config.num_rounds == 2 and hp == PRESETS["tiny"][1]

@@ -103,6 +103,7 @@ def test_resume_gives_bitwise_the_uninterrupted_run(interrupted_run, full_run):
     assert rounds(out) == rounds(full_run)
 
 
+@pytest.mark.bad_input
 def test_resume_refuses_another_config(full_run, tiny_library, capsys):
     rc = main(["--library", str(tiny_library.path), "train", "--preset", "paper", "--algo", ALGO,
                "--out", str(full_run), "--no-progress"])  # fmt: skip
@@ -175,6 +176,7 @@ def test_ddqn_search_trains_on_the_spot(tiny_library):
     assert any("trained on these tasks" in n for n in r.notes)
 
 
+@pytest.mark.bad_input
 def test_resume_refuses_another_seed_and_changed_urdfs(full_run, tiny_library, tmp_path, capsys):
     """Nothing in the run folder changes: the refusals come before anything is written."""
     import shutil
@@ -194,6 +196,7 @@ def test_resume_refuses_another_seed_and_changed_urdfs(full_run, tiny_library, t
     assert {f.name: f.read_bytes() for f in full_run.iterdir() if f.is_file()} == before
 
 
+@pytest.mark.bad_input
 def test_torn_rows_are_dropped_and_said(tmp_path, capsys):
     """A kill while a row is written leaves it torn: the resume drops it (and the rows past
     the checkpoint) and says so on stderr."""

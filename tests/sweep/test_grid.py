@@ -73,6 +73,7 @@ BAD = [
 
 
 @pytest.mark.parametrize("text,needle", BAD)
+@pytest.mark.bad_input
 def test_bad_grid_files_raise_naming_file_field_and_value(write_grid, monkeypatch, text, needle):
     def no_jit(*a, **k):
         raise AssertionError("jit called before the grid was validated")
@@ -85,6 +86,7 @@ def test_bad_grid_files_raise_naming_file_field_and_value(write_grid, monkeypatc
     assert "bad_grid.toml" in msg and needle in msg, msg
 
 
+@pytest.mark.bad_input
 def test_cli_bad_grid_exits_2_with_the_message(tmp_path, write_grid, capsys):
     path = write_grid('[grid]\nalgo = ["sarsa"]\n')
     assert main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2

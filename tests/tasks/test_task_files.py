@@ -66,6 +66,7 @@ def test_load_tasks_roundtrip(tmp_path):
         ('{"tasks": [{"position": [0.3, 0, 0.5], "direction": [0, 0, 1], "payload": NaN}]}', r"tasks\[0\]\.payload: expected a mass in kg, got nan"),
     ],
 )  # fmt: skip
+@pytest.mark.bad_input
 def test_load_tasks_errors_name_file_and_field(tmp_path, data, pattern):
     p = _write(tmp_path, data)
     with pytest.raises(TaskError, match=pattern) as info:

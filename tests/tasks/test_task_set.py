@@ -45,6 +45,7 @@ def test_make_tasks_shapes_and_obstacle_forms():
         (dict(positions=[[0.5, 0, 0.5]], directions=[[0, 0, 1]], eps_p=0.0), r"eps_p\[0\]"),
     ],
 )
+@pytest.mark.bad_input
 def test_make_tasks_errors(kwargs, pattern):
     with pytest.raises(TaskError, match=pattern):
         make_tasks(**kwargs)
@@ -60,6 +61,7 @@ def test_make_tasks_errors(kwargs, pattern):
         ({"obstacles": [[0.5, 0.5], [0.5]]}, r"obstacles: expected numbers \(a regular array\)"),
     ],
 )  # fmt: skip
+@pytest.mark.bad_input
 def test_make_tasks_refuses_malformed_numbers(kwargs, pattern):
     args = {"positions": [[0.3, 0.0, 0.5]], "directions": [[0.0, 0.0, 1.0]], **kwargs}
     with pytest.raises(TaskError, match=pattern):
