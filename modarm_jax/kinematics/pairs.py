@@ -21,10 +21,12 @@ from modarm_jax.kinematics.chain import Chain
 
 __all__ = ["PAIR_BUCKETS", "PRUNE_SLACK", "pair_rule", "with_self_pairs"]
 
-# pair-list lengths the solver's programs are compiled for (random 15-module designs of the
-# bundled library: a median of ~700 listed pairs, at most ~6000); a chain with more keeps the
-# all-pairs check
-PAIR_BUCKETS = (1024, 2048, 4096, 8192, 16384, 32768)
+# pair-list lengths the solver's programs are compiled for: 1024 holds the listed pairs of 93%
+# of random designs of the bundled library (the demo design: 806), 4096 the rest seen, 32768
+# every pair of 256 spheres; a chain with more keeps the all-pairs check. A loop over only the
+# blocks in use (a data-dependent trip count) measured 2x slower: it keeps XLA from fusing the
+# sphere centres into the pair tests
+PAIR_BUCKETS = (1024, 4096, 32768)
 PRUNE_SLACK = 1e-4  # [m]: a pair is left out only when provably this much farther apart
 
 
