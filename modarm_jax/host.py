@@ -31,6 +31,7 @@ __all__ = [
     "check_int",
     "check_number",
     "check_output_file",
+    "check_memory",
     "format_table",
 ]
 
@@ -203,6 +204,27 @@ def check_number(
             (f" <= {hi}" if hi is not None else ""))  # fmt: skip
         raise error(f"{field}: must be a finite number{rng}, got {value!r}")
     return float(value)
+
+
+def available_memory() -> int:
+    """Bytes of memory this machine can still give (Linux MemAvailable; else the physical
+    memory)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+
+
+def check_memory(field: str, need: float, what: str, error: type[ModarmError] = ModarmError):
+    """Refuse up front (`error` naming `field`) a request whose estimated memory `need` [bytes]
+    does not fit in 80% of what this machine has free."""
+    have = available_memory()
+    if need > 0.8 * have:
+        raise error(f"{field}: {what} needs about {need / 2**30:,.1f} GiB of memory, more than "
+                    f"the {have / 2**30:,.1f} GiB this machine has free; ask for less")  # fmt: skip
 
 
 def check_output_file(field: str, path, error: type[ModarmError] = ModarmError) -> Path:

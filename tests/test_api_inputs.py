@@ -11,6 +11,7 @@ from helpers import KNOWN
 
 import modarm_jax as M
 from modarm_jax import program_cache
+from modarm_jax.reach import workspace_map
 from modarm_jax.tasks import make_tasks, sample_tasks
 
 
@@ -76,3 +77,21 @@ def test_int_seed_gives_the_keys_answers():
     b = sample_tasks(jax.random.PRNGKey(7), 4, p_o=0.2)
     np.testing.assert_array_equal(np.asarray(a.position), np.asarray(b.position))
     np.testing.assert_array_equal(np.asarray(a.box_mask), np.asarray(b.box_mask))
+
+
+@pytest.mark.bad_input
+def test_requests_beyond_the_memory_are_refused_up_front(tiny_library, no_compile, monkeypatch):
+    """With 64 MiB free: a 10-million-target map, an evaluate of 2 designs x 100,000 tasks and
+    a search budget of a million designs are refused with their estimates."""
+    from modarm_jax import host
+
+    monkeypatch.setattr(host, "available_memory", lambda: 64 * 2**20)
+    with pytest.raises(M.ModarmError, match=r"targets: a workspace map of 10,000,000 targets "
+                       r"needs about 2.4 GiB"):  # fmt: skip
+        workspace_map(tiny_library, KNOWN, 10_000_000, np.zeros(2, np.uint32), progress=False)
+    many = make_tasks(np.tile([[0.3, 0.0, 0.5]], (100_000, 1)), np.tile([[0.0, 0.0, 1.0]],
+                      (100_000, 1)))  # fmt: skip
+    with pytest.raises(M.ModarmError, match=r"evaluate: 2 designs x 100,000 tasks needs about"):
+        M.evaluate(tiny_library, [KNOWN, KNOWN], many)
+    with pytest.raises(M.ModarmError, match=r"search: budget: scoring 1,000,000 designs"):
+        M.search(_tasks(), tiny_library, "random", budget=10**6, progress=False)

@@ -26,7 +26,7 @@ from modarm_jax.design_search.result import Candidate, SearchResult, TaskFailure
 from modarm_jax.design_search.scorer import Scorer, make_scorer, ranked
 from modarm_jax.design_search.space import count_designs
 from modarm_jax.errors import ModarmError
-from modarm_jax.host import check_int
+from modarm_jax.host import check_int, check_memory
 from modarm_jax.ik import IKConfig, with_constraints
 from modarm_jax.library import Library, load_library
 from modarm_jax.objective import NMAX, W_J, W_M
@@ -142,6 +142,8 @@ def _checked_args(
     if not isinstance(library, Library):
         library = load_library(library)
     budget = DEFAULT_BUDGET[method] if budget is None else check_int("search: budget", budget, 1)
+    per_design = 1024 + 24 * len(tasks)  # a scored design: its modules and per-task answers
+    check_memory("search: budget", budget * per_design, f"scoring {budget:,} designs")
     top_k = check_int("search: top_k", top_k, 0)
     batch_sizes = (
         tuple(check_int("search: batch_sizes", int(b), 1) for b in batch_sizes) or BATCH_SIZES

@@ -17,7 +17,7 @@ import numpy as np
 
 from modarm_jax import program_cache
 from modarm_jax.errors import ModarmError, TaskError
-from modarm_jax.host import tree_take
+from modarm_jax.host import check_memory, tree_take
 from modarm_jax.ik import (
     Boxes,
     IKConfig,
@@ -88,6 +88,7 @@ def _stack_np(chains: list[Chain]) -> Chain:
     return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *chains)
 
 
+BYTES_PER_LANE = 512  # host memory of one (design, task) answer and its inputs [bytes]
 MIN_LANES = 256  # smallest lane batch: a check of a few designs on up to 64 tasks, one program
 
 
@@ -153,6 +154,8 @@ def evaluate(
         raise TaskError(f"tasks: expected Tasks (load_tasks, make_tasks or sample_tasks), got "
                         f"{type(tasks).__name__}")  # fmt: skip
     ds = as_designs(library, designs)
+    n = len(ds) * len(tasks)
+    check_memory("evaluate", n * BYTES_PER_LANE, f"{len(ds):,} designs x {len(tasks):,} tasks")
     if chains is None:
         chains = _design_chains(ds, num_slots, fixed_shapes)
     key = program_cache.as_key(key)

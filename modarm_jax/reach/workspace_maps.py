@@ -23,7 +23,7 @@ from types import SimpleNamespace
 import jax
 import numpy as np
 
-from modarm_jax.host import check_int, tree_take
+from modarm_jax.host import check_int, check_memory, tree_take
 from modarm_jax.ik import IKConfig, IKParams, IKResult, stage2_improves
 from modarm_jax.kinematics import Chain, trim_spheres, with_self_pairs
 from modarm_jax.library import Design, Library
@@ -158,6 +158,21 @@ def workspace_chain(design: Design, num_slots: int, self_margin: float = 0.0) ->
     the margin self_margin [m]), float32 numpy leaves."""
     chain = trim_spheres([cached_chain(design, num_slots)])[0]
     return sharding.float32_tree(with_self_pairs(chain, self_margin))
+
+
+BYTES_PER_TARGET = 256  # host memory of a target [bytes] (measured: ~170 per target at 100k)
+
+
+def _check_memory(targets) -> None:
+    """Refuse a map whose targets cannot fit in memory, before sampling them."""
+    if isinstance(targets, int | np.integer) and not isinstance(targets, bool):
+        n = int(targets)
+    elif isinstance(targets, Tasks):
+        n = len(targets)
+    else:
+        n = len(targets[0])
+    check_memory("targets", n * BYTES_PER_TARGET, f"a workspace map of {n:,} targets",
+                 WorkspaceError)  # fmt: skip
 
 
 def _chain_and_params(d: Design, num_slots, ik_params, ep, en) -> tuple[Chain, IKParams]:
@@ -422,6 +437,7 @@ def workspace_map(
     t_start = time.perf_counter()
     s = _check_settings(library, design, targets, key, obstacles, chunk, devices, region,
                         direction, eps_p, eps_n, ik_config, two_stage)  # fmt: skip
+    _check_memory(targets)
     t0 = time.perf_counter()
     pos, dirs, ep, en, pay, task_boxes = target_arrays(targets, s.k_sample, s.region, s.direction,
                                                        s.eps_p, s.eps_n, payload)  # fmt: skip
