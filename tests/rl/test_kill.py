@@ -1,0 +1,51 @@
+"""kill -9 of `modarm train` at a random moment (while importing, compiling, training, writing
+a checkpoint or the metrics), then the same command again: it resumes and ends bitwise equal
+to an uninterrupted run (parameters and metrics), and a checkpoint on disk after the kill
+always loads. Subprocesses with the tiny preset on the tiny library; slow (about 30 s each)."""
+
+from __future__ import annotations
+
+import os
+import random
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+
+from modarm_jax.rl import load_checkpoint
+
+ALGO = "ddqn_per"
+
+
+def _command(lib_path, out) -> list[str]:
+    return [sys.executable, "-m", "modarm_jax.cli", "--library", str(lib_path), "train",
+            "--preset", "tiny", "--algo", ALGO, "--seed", "0", "--out", str(out),
+            "--no-progress", "--checkpoint-every", "0"]  # fmt: skip
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_kill_9_at_a_random_moment_loses_nothing(tiny_library, full_run, tmp_path, seed):
+    out = tmp_path / "run"
+    cmd = _command(tiny_library.path, out)
+    env = dict(os.environ)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, env=env, check=True, capture_output=True)  # how long a run takes here
+    whole = time.perf_counter() - t0
+    for f in out.iterdir():
+        f.unlink()
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(random.Random(seed).uniform(0.2, 0.95) * whole)
+    proc.kill()  # SIGKILL: no handler runs
+    proc.wait()
+    if (out / "checkpoint.msgpack").exists() and (out / "config.json").exists():
+        load_checkpoint(out)  # whatever the kill interrupted, the checkpoint kept is whole
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    a, b = load_checkpoint(full_run).state, load_checkpoint(out).state
+    assert int(a.step) == int(b.step)
+    jax.tree.map(np.testing.assert_array_equal, a.params, b.params)
+    assert (out / "metrics.csv").read_bytes() == (full_run / "metrics.csv").read_bytes()
