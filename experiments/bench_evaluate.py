@@ -102,9 +102,10 @@ def child_result(cmd: list[str]):
     return json.loads(lines[-1][7:])
 
 
-def fk_tasks(lib, names, n: int, seed: int, eps: float):
+def fk_tasks(lib, names, n: int, seed: int, eps: float, accept=None):
     """n reachable tasks of design `names`: the tool pose at random in-limit joint angles, kept
-    when inside the task space and above the floor (tolerances eps [m] and eps)."""
+    when inside the task space and above the floor (tolerances eps [m] and eps) and, given
+    accept (joint angles [K, N_J] -> [K] bool), when it accepts them."""
     import numpy as np
 
     from modarm_jax import forward_kinematics, make_tasks
@@ -118,6 +119,8 @@ def fk_tasks(lib, names, n: int, seed: int, eps: float):
         q = rng.uniform(lo, hi, size=(4 * n, len(lo)))
         p, z = (np.asarray(x, np.float64) for x in forward_kinematics(lib, d, q))
         keep = (np.abs(p[:, :2]) <= 0.95).all(1) & (p[:, 2] >= 0.05) & (p[:, 2] <= 0.95)
+        if accept is not None:
+            keep &= accept(q)
         pos.append(p[keep])
         dirs.append(z[keep] / np.linalg.norm(z[keep], axis=1, keepdims=True))
     pos, dirs = np.concatenate(pos)[:n], np.concatenate(dirs)[:n]

@@ -37,7 +37,7 @@ from bench_evaluate import DESIGN6, fk_tasks  # noqa: E402
 from benchutil import machine  # noqa: E402
 from paper_table5 import make_groups  # noqa: E402
 
-from modarm_jax import evaluate, forward_kinematics, search  # noqa: E402
+from modarm_jax import evaluate, search  # noqa: E402
 from modarm_jax.design_search.driver import SEARCH_IK  # noqa: E402
 from modarm_jax.design_search.scorer import _reach_batch, make_scorer  # noqa: E402
 from modarm_jax.design_search.space import random_design  # noqa: E402
@@ -66,31 +66,20 @@ def feasible_fk_tasks(lib, names, n: int, seed: int, eps: float):
     from modarm_jax.compiler import compile_chain
     from modarm_jax.ik import as_f32_chain, lanes_self_free, lanes_torque_ratio, pack_chain
     from modarm_jax.kinematics import trim_spheres, with_self_pairs
-    from modarm_jax.tasks import make_tasks
 
-    d = lib.design(names)
-    ch = as_f32_chain(with_self_pairs(trim_spheres([compile_chain(d, 8)])[0]))
+    ch = as_f32_chain(with_self_pairs(trim_spheres([compile_chain(lib.design(names), 8)])[0]))
 
     @jax.jit
     def ok(q):
         P = pack_chain(ch)
         return lanes_self_free(ch, P, q, 0.0) & (lanes_torque_ratio(ch, P, q) <= 1.0)
 
-    lo = np.array([j.lower for m in d.modules for j in m.joints])
-    hi = np.array([j.upper for m in d.modules for j in m.joints])
-    rng = np.random.default_rng(seed)
-    pos, dirs = [], []
-    while sum(len(p) for p in pos) < n:
-        q = rng.uniform(lo, hi, size=(4 * n, len(lo)))
-        p, z = (np.asarray(x, np.float64) for x in forward_kinematics(lib, d, q))
+    def accept(q):
         q8 = np.zeros((1, len(q), 8), np.float32)
-        q8[0, :, : len(lo)] = q
-        keep = (np.abs(p[:, :2]) <= 0.95).all(1) & (p[:, 2] >= 0.05) & (p[:, 2] <= 0.95)
-        keep &= np.asarray(ok(q8))[0]
-        pos.append(p[keep])
-        dirs.append(z[keep] / np.linalg.norm(z[keep], axis=1, keepdims=True))
-    pos, dirs = np.concatenate(pos)[:n], np.concatenate(dirs)[:n]
-    return d, make_tasks(pos, dirs, eps_p=eps, eps_n=eps)
+        q8[0, :, : q.shape[1]] = q
+        return np.asarray(ok(q8))[0]
+
+    return fk_tasks(lib, names, n, seed, eps, accept)
 
 
 def ik_path(lib, n: int = 8192, repeats: int = 7) -> dict:

@@ -11,6 +11,7 @@ import dataclasses
 import functools
 import json
 import os
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -131,6 +132,20 @@ def _read_point(path: Path) -> dict | None:
         return None  # a torn or missing file: the point is trained again
 
 
+def _readable_network(path: Path) -> bool:
+    """Whether a point's saved Q-network exists and deserialises (a damaged one is said on
+    stderr and its point trained again)."""
+    if not path.exists():
+        return False
+    try:
+        serialization.msgpack_restore(path.read_bytes())
+    except Exception as e:  # untrusted bytes: msgpack raises assorted errors
+        print(f"modarm: {path}: unreadable network ({type(e).__name__}); its point is trained "
+              "again", file=sys.stderr)  # fmt: skip
+        return False
+    return True
+
+
 def _resume_state(uniq: list[Point], pdir: Path, fingerprint: str) -> tuple[dict, list, list]:
     """The records of the points finished with this evaluation, the points finished with
     another evaluation whose network was saved (to rescore), and the points to train."""
@@ -141,7 +156,7 @@ def _resume_state(uniq: list[Point], pdir: Path, fingerprint: str) -> tuple[dict
             continue
         if rec.get("eval", {}).get("fingerprint") == fingerprint:
             done[p.id] = rec
-        elif (pdir / f"{p.id}.msgpack").exists():
+        elif _readable_network(pdir / f"{p.id}.msgpack"):
             stale.append(p)
     stale_ids = {p.id for p in stale}
     todo = [p for p in uniq if p.id not in done and p.id not in stale_ids]

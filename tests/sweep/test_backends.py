@@ -122,3 +122,23 @@ def test_changed_eval_rescores_from_saved_networks(local_run, run_tiny, records,
     again = run_tiny(out, sweep=sw)
     assert again.trained == 0 and again.rescored == 4
     assert all(len(r["eval"]["success"]) == 3 for r in records(out).values())
+
+
+@pytest.mark.bad_input
+def test_a_damaged_network_file_is_trained_again_not_rescored(tmp_path, capsys):
+    """A finished point of another evaluation is rescored from its network file; when that
+    file is garbage the point is trained again (said on stderr) instead of failing a rescore."""
+    from types import SimpleNamespace
+
+    from flax import serialization
+
+    from modarm_jax.sweep import backends
+
+    points = [SimpleNamespace(id="good"), SimpleNamespace(id="bad")]
+    for p in points:
+        (tmp_path / f"{p.id}.json").write_text(json.dumps({"eval": {"fingerprint": "old"}}))
+    (tmp_path / "good.msgpack").write_bytes(serialization.msgpack_serialize({"w": np.ones(2)}))
+    (tmp_path / "bad.msgpack").write_bytes(b"\x93garbage\x00\x01")
+    done, stale, todo = backends._resume_state(points, tmp_path, "new")
+    assert not done and [p.id for p in stale] == ["good"] and [p.id for p in todo] == ["bad"]
+    assert "bad.msgpack: unreadable network" in capsys.readouterr().err
