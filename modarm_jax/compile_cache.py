@@ -112,11 +112,20 @@ def _warmup_tasks():
 
 def _warmup_designs(library) -> dict[tuple[int, int], tuple[str, ...]]:
     """A design of the library per (joint slots, sphere bucket) the evaluate programs come in
-    (8 / 15 slots, kinematics.SPHERE_BUCKETS below the full count), from random draws."""
+    (8 / 15 slots, kinematics.SPHERE_BUCKETS below the full count), from random draws, each
+    with its self-collision pairs in the first of kinematics.PAIR_BUCKETS (the one of most
+    designs: a design with more pairs compiles its evaluate on first use)."""
     import numpy as np
 
     from modarm_jax.design_search import random_design
-    from modarm_jax.kinematics import NUM_SLOTS, SMALL_SLOTS, SPHERE_BUCKETS
+    from modarm_jax.kinematics import (
+        NUM_SLOTS,
+        PAIR_BUCKETS,
+        SMALL_SLOTS,
+        SPHERE_BUCKETS,
+        trim_spheres,
+        with_self_pairs,
+    )
     from modarm_jax.reach import cached_chain
 
     rng = np.random.default_rng(0)
@@ -128,9 +137,14 @@ def _warmup_designs(library) -> dict[tuple[int, int], tuple[str, ...]]:
         slots = SMALL_SLOTS if nj <= SMALL_SLOTS else NUM_SLOTS
         if not 1 <= nj <= NUM_SLOTS or sum(s == slots for s, _ in found) >= wanted:
             continue
-        used = int((np.asarray(cached_chain(library.design(names), slots).sphere_radius) > 0).sum())
+        chain = cached_chain(library.design(names), slots)
+        used = int((np.asarray(chain.sphere_radius) > 0).sum())
         bucket = next((b for b in SPHERE_BUCKETS if b >= used), SPHERE_BUCKETS[-1])
-        found.setdefault((slots, bucket), names)
+        if (slots, bucket) in found:
+            continue
+        pairs = with_self_pairs(trim_spheres([chain])[0]).sphere_pairs
+        if pairs is not None and len(pairs) == PAIR_BUCKETS[0]:
+            found[(slots, bucket)] = names
     return found
 
 

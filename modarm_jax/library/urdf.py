@@ -103,6 +103,10 @@ def _parse_module(path: Path, max_joints: int) -> Module:
     total_mass = _total_mass(path, robot.links)
     seg_of, T_seg, path_joints = _segments(root, robot.joints, path_joint_names)
     infos = [_link_info(path, lk, seg_of[lk.name], T_seg[lk.name]) for lk in robot.links]
+    if is_base and path_joints:  # e.g. a joint module whose interface_in was renamed
+        notes += (f"{path}: no {IN_LINK!r} link, so it loads as a base (its root link {root!r} "
+                  f"fixed to the world) with {len(path_joints)} joint(s); rename the input "
+                  f"link {IN_LINK!r} if it is meant to follow another module",)  # fmt: skip
     if is_base:
         kind = "base"
     elif path_joints:

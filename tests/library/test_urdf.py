@@ -169,6 +169,15 @@ def test_massless_link_with_geometry_is_reported_at_every_load(tmp_path, caplog)
                    for r in caplog.records)  # fmt: skip
 
 
+def test_a_joint_module_without_interface_in_is_reported_as_a_base(tmp_path, caplog):
+    p = _load_one(tmp_path, "elbow", active().replace('"interface_in"', '"input"'))
+    with caplog.at_level("WARNING", logger="modarm_jax.library"):
+        m = load_module(p)
+    assert m.kind == "base"
+    assert any("no 'interface_in' link, so it loads as a base" in r.getMessage()
+               for r in caplog.records)  # fmt: skip
+
+
 def test_effort_is_read_and_optional(tmp_path):
     """A joint's <limit effort> becomes its torque limit [N m]; without it there is none (inf)."""
     with_effort = load_module(_load_one(tmp_path, "roll", active()))
