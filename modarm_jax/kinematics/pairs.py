@@ -1,7 +1,7 @@
 """The self-collision check's sphere pairs: the rule that picks them by module and frame, and
 for one shared chain the list of the picked pairs that can touch at all, built on the host, so
 that the solver tests only those instead of every pair of the padded sphere arrays (a 6-joint
-design of the bundled library on 128 padded spheres: 985 listed pairs instead of 8128).
+design of the bundled library on 128 padded spheres: 897 listed pairs instead of 8128).
 
 Which pairs cannot touch is proved, not sampled: with the joint limits ignored, the distance of
 two spheres is bounded below through the joints between their frames (kinematics at q = 0):

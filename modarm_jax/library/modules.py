@@ -73,7 +73,7 @@ class Module:
     links: tuple[LinkInfo, ...]
     T_seg_out: np.ndarray
     robot_name: str = ""  # the URDF's <robot name> (the file name is the module's name)
-    warnings: tuple[str, ...] = ()  # what loading it reported (repeated at every load)
+    warnings: tuple[str, ...] = ()  # what loading it reported (logged with the path at each load)
 
     @property
     def num_joints(self) -> int:

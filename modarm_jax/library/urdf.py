@@ -83,7 +83,7 @@ def load_module(path: str | Path, max_joints: int = 1) -> Module:
         module = _parse_module(path, max_joints)
         keep_module(data, max_joints, module)
     for note in module.warnings:  # also for a cached module: every load says it
-        logging.getLogger("modarm_jax.library").warning("%s", note)
+        logging.getLogger("modarm_jax.library").warning("%s: %s", path, note)
     return module
 
 
@@ -104,7 +104,7 @@ def _parse_module(path: Path, max_joints: int) -> Module:
     seg_of, T_seg, path_joints = _segments(root, robot.joints, path_joint_names)
     infos = [_link_info(path, lk, seg_of[lk.name], T_seg[lk.name]) for lk in robot.links]
     if is_base and path_joints:  # e.g. a joint module whose interface_in was renamed
-        notes += (f"{path}: no {IN_LINK!r} link, so it loads as a base (its root link {root!r} "
+        notes += (f"no {IN_LINK!r} link, so it loads as a base (its root link {root!r} "
                   f"fixed to the world) with {len(path_joints)} joint(s); rename the input "
                   f"link {IN_LINK!r} if it is meant to follow another module",)  # fmt: skip
     if is_base:

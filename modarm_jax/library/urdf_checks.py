@@ -119,7 +119,7 @@ def _check_collisions(path: Path, lk) -> None:
 
 def check_numbers(path: Path, robot) -> tuple[str, ...]:
     """Every joint's, link's and collision's numbers (see the module docstring); returns the
-    warnings."""
+    warnings (without the file: a cached module may sit at another path)."""
     warnings = []
     for j in robot.joints:
         _check_joint(path, j)
@@ -127,7 +127,7 @@ def check_numbers(path: Path, robot) -> tuple[str, ...]:
         if lk.inertial is not None:
             _check_inertial(path, lk)
         elif lk.collisions:
-            warnings.append(f"{path}: link {lk.name!r}: collision geometry but no <inertial>: "
-                            "the link weighs nothing")  # fmt: skip
+            warnings.append(f"link {lk.name!r}: collision geometry but no <inertial>: the link "
+                            "weighs nothing")  # fmt: skip
         _check_collisions(path, lk)
     return tuple(warnings)
