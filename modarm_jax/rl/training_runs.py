@@ -87,8 +87,8 @@ def _append_rounds(path: Path, summary: dict) -> None:
 
 def _truncate_csv(path: Path, max_step: int) -> None:
     """Drop the rows written after the checkpoint (a run interrupted between metrics and
-    state) and a torn last row (a kill while writing it; said on stderr). metrics.csv keys its
-    rows on the step; rounds.csv keeps as many rows as the checkpoint has rounds of steps."""
+    state: both files start each row with its step) and a torn last row (a kill while
+    writing it; said on stderr)."""
     if not path.exists():
         return
     rows = list(csv.reader(path.read_text().splitlines()))
