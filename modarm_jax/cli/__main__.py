@@ -1,5 +1,5 @@
 """`python -m modarm_jax.cli` runs the `modarm` command."""
 
-from modarm_jax.cli.app import main
+from modarm_jax.cli.app import entry
 
-raise SystemExit(main())
+entry()

@@ -5,6 +5,7 @@ modarm_jax, see modarm_jax/compile_cache.py)."""
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
 from modarm_jax.cli import (
@@ -17,7 +18,7 @@ from modarm_jax.cli import (
 )
 from modarm_jax.errors import ModarmError
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "main", "entry"]
 
 # every command group, in the order of `modarm --help`
 COMMAND_GROUPS = (library_cmds, design_cmds, train_cmds, evaluate_cmd, sweep_cmd, warmup_cmd)
@@ -88,5 +89,20 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def entry() -> None:
+    """The `modarm` console command: main() and its exit code. After a handled Ctrl-C, further
+    ones are ignored while the process winds down, so quick repeated presses cannot land in a
+    finalizer and print an "Exception ignored" traceback (the checkpoint or the finished
+    points are already kept)."""
+    try:
+        rc = main()
+    except KeyboardInterrupt:  # a second Ctrl-C while the first one was being handled
+        print("modarm: interrupted", file=sys.stderr)
+        rc = 130
+    if rc == 130:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    sys.exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -49,3 +49,26 @@ def test_kill_9_at_a_random_moment_loses_nothing(tiny_library, full_run, tmp_pat
     assert int(a.step) == int(b.step)
     jax.tree.map(np.testing.assert_array_equal, a.params, b.params)
     assert (out / "metrics.csv").read_bytes() == (full_run / "metrics.csv").read_bytes()
+
+
+@pytest.mark.slow
+def test_three_quick_ctrl_c_print_no_traceback(tiny_library, tmp_path):
+    """SIGINT three times, 30 ms apart, once training has written its first checkpoint: exit
+    130 with the one-line message, no "Exception ignored" or traceback, the checkpoint loads."""
+    import signal
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(_command(tiny_library.path, out), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.monotonic() + 120
+    while not (out / "checkpoint.msgpack").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert (out / "checkpoint.msgpack").exists(), "training did not start"
+    for _ in range(3):
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.03)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "Exception ignored" not in err, err
+    assert "interrupted" in err
+    load_checkpoint(out)
