@@ -72,3 +72,49 @@ def test_three_quick_ctrl_c_print_no_traceback(tiny_library, tmp_path):
     assert "Traceback" not in err and "Exception ignored" not in err, err
     assert "interrupted" in err
     load_checkpoint(out)
+
+
+@pytest.fixture(scope="module")
+def sweep_reference(tmp_path_factory):
+    """The tiny sweep grid run once to the end in a subprocess: its folder and wall time [s]."""
+    out = tmp_path_factory.mktemp("sweep_ref")
+    t0 = time.perf_counter()
+    subprocess.run(_sweep_command(out), check=True, capture_output=True)
+    return out, time.perf_counter() - t0
+
+
+def _sweep_command(out) -> list[str]:
+    from helpers import ROOT
+
+    return [sys.executable, "-m", "modarm_jax.cli", "sweep",
+            str(ROOT / "experiments/sweeps/tiny.toml"), "--out", str(out), "--no-progress"]  # fmt: skip
+
+
+def _points(out) -> dict:
+    import json
+
+    recs = {p.stem: json.loads(p.read_text()) for p in (out / "points").glob("*.json")}
+    return {
+        k: (r["eval"], r["rounds"]["episodes"], r["rounds"]["successes"]) for k, r in recs.items()
+    }
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fraction", [0.45, 0.8])
+def test_kill_9_of_a_sweep_loses_no_finished_point(sweep_reference, tmp_path, fraction):
+    """SIGKILL of `modarm sweep` part way (a share of the reference run's length), then the
+    same command: every point the killed run had finished is kept as it was, and the rerun
+    ends with the reference's points (same evaluation, same training counts)."""
+    ref, whole = sweep_reference
+    out = tmp_path / "sweep"
+    proc = subprocess.Popen(_sweep_command(out), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)  # fmt: skip
+    time.sleep(fraction * whole)
+    proc.kill()
+    proc.wait()
+    kept = {p.name: p.read_bytes() for p in (out / "points").glob("*.json")}
+    done = subprocess.run(_sweep_command(out), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    for name, data in kept.items():  # a finished point's record is never lost nor rewritten
+        assert (out / "points" / name).read_bytes() == data, name
+    assert _points(out) == _points(ref)
