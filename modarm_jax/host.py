@@ -220,7 +220,10 @@ def available_memory() -> int:
 
 def check_memory(field: str, need: float, what: str, error: type[ModarmError] = ModarmError):
     """Refuse up front (`error` naming `field`) a request whose estimated memory `need` [bytes]
-    does not fit in 80% of what this machine has free."""
+    does not fit in 80% of what this machine has free (requests under 256 MiB pass without
+    reading the machine's figures: evaluate and search call this every time)."""
+    if need < 2**28:
+        return
     have = available_memory()
     if need > 0.8 * have:
         raise error(f"{field}: {what} needs about {need / 2**30:,.1f} GiB of memory, more than "

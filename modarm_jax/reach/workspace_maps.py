@@ -164,13 +164,16 @@ BYTES_PER_TARGET = 256  # host memory of a target [bytes] (measured: ~170 per ta
 
 
 def _check_memory(targets) -> None:
-    """Refuse a map whose targets cannot fit in memory, before sampling them."""
+    """Refuse a map whose targets cannot fit in memory, before sampling them (targets of
+    another kind are left to target_arrays, which names them)."""
     if isinstance(targets, int | np.integer) and not isinstance(targets, bool):
         n = int(targets)
     elif isinstance(targets, Tasks):
         n = len(targets)
-    else:
+    elif isinstance(targets, list | tuple) and len(targets) == 2 and hasattr(targets[0], "__len__"):
         n = len(targets[0])
+    else:
+        return
     check_memory("targets", n * BYTES_PER_TARGET, f"a workspace map of {n:,} targets",
                  WorkspaceError)  # fmt: skip
 

@@ -197,6 +197,7 @@ def test_two_devices_match_one_device(run, fk_targets, tmp_path):
         ({"devices": 99}, "devices"),
         ({"obstacles": [[0.0, 0.0, 0.1]]}, "obstacles"),  # a cube on the base
         ({"targets": (np.zeros((2, 3)), np.zeros((2, 3)))}, "targets"),
+        ({"targets": 5.5}, "targets"),
         ({"payload": -1.0}, "payload"),
         ({"payload": float("nan")}, "payload"),
         ({"payload": [1.0, 2.0]}, "payload"),  # not one per target
