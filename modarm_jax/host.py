@@ -220,9 +220,9 @@ def available_memory() -> int:
 
 def check_memory(field: str, need: float, what: str, error: type[ModarmError] = ModarmError):
     """Refuse up front (`error` naming `field`) a request whose estimated memory `need` [bytes]
-    does not fit in 80% of what this machine has free (requests under 256 MiB pass without
+    does not fit in 80% of what this machine has free (requests under 16 MiB pass without
     reading the machine's figures: evaluate and search call this every time)."""
-    if need < 2**28:
+    if need < 2**24:
         return
     have = available_memory()
     if need > 0.8 * have:
