@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
-__all__ = ["ModarmError", "LibraryError", "DesignError", "TaskError", "WorkspaceError"]
+__all__ = [
+    "ModarmError",
+    "LibraryError",
+    "DesignError",
+    "TaskError",
+    "WorkspaceError",
+    "ConfigError",
+]
 
 
 class ModarmError(Exception):
@@ -23,3 +30,8 @@ class TaskError(ModarmError):
 
 class WorkspaceError(ModarmError):
     """Bad input to the reachability evaluation (names the field and value)."""
+
+
+class ConfigError(ModarmError, ValueError):
+    """A training setting (TrainConfig, HParams) out of range (names the field and value); a
+    ValueError too, as dataclasses.replace callers expect."""

@@ -30,6 +30,10 @@ __all__ = [
     "to_jsonable",
     "check_int",
     "check_number",
+    "check_numbers",
+    "check_instance",
+    "as_path",
+    "make_output_dir",
     "check_output_file",
     "check_memory",
     "format_table",
@@ -51,7 +55,7 @@ def read_input_bytes(path: str | Path, error: type[ModarmError], prefix: str = "
     """The bytes of a user's input file; `error` naming it when it is missing, a directory, not
     a regular file (a FIFO or a device would block or never end), larger than
     MAX_INPUT_BYTES, or unreadable."""
-    path = Path(path)
+    path = as_path(f"{prefix}path" if not prefix else prefix.rstrip(": "), path, error)
     try:
         st = path.stat()
     except OSError as e:
@@ -181,6 +185,25 @@ def check_int(
     return int(value)
 
 
+def _range_text(lo: float | None, hi: float | None, lo_open: bool) -> str:
+    """ " in [lo, hi]", " > lo", " <= hi" ... (empty without bounds)."""
+    if lo is not None and hi is not None:
+        return f" in {'(' if lo_open else '['}{lo}, {hi}]"
+    if lo is not None:
+        return f" {'>' if lo_open else '>='} {lo}"
+    return f" <= {hi}" if hi is not None else ""
+
+
+def _in_range(x, lo: float | None, hi: float | None, lo_open: bool):
+    """Whether x (a number or an array) lies in the range, elementwise."""
+    ok = np.ones(np.shape(x), bool)
+    if lo is not None:
+        ok &= (x > lo) if lo_open else (x >= lo)
+    if hi is not None:
+        ok &= x <= hi
+    return ok
+
+
 def check_number(
     field: str,
     value,
@@ -192,18 +215,79 @@ def check_number(
     """`value` as a float when it is a finite real number (not a bool, not text) in [lo, hi]
     ((lo, hi] with lo_open), else `error` naming `field` and the value."""
     ok = not isinstance(value, bool) and isinstance(value, int | float | np.integer | np.floating)
-    ok = ok and bool(np.isfinite(value))
-    if ok and lo is not None:
-        ok = value > lo if lo_open else value >= lo
-    if ok and hi is not None:
-        ok = value <= hi
+    ok = ok and bool(np.isfinite(value)) and bool(_in_range(value, lo, hi, lo_open))
     if not ok:
-        left = "(" if lo_open else "["
-        rng = f" in {left}{lo}, {hi}]" if lo is not None and hi is not None else (
-            f" {'>' if lo_open else '>='} {lo}" if lo is not None else
-            (f" <= {hi}" if hi is not None else ""))  # fmt: skip
-        raise error(f"{field}: must be a finite number{rng}, got {value!r}")
+        raise error(
+            f"{field}: must be a finite number{_range_text(lo, hi, lo_open)}, got {value!r}"
+        )
     return float(value)
+
+
+def _holds_bool(value) -> bool:
+    """Whether a (nested) list, tuple or array holds a boolean where a number belongs."""
+    if isinstance(value, bool | np.bool_):
+        return True
+    if isinstance(value, np.ndarray):
+        return value.dtype == bool
+    return isinstance(value, list | tuple) and any(_holds_bool(v) for v in value)
+
+
+def check_numbers(
+    field: str,
+    value,
+    lo: float | None = None,
+    hi: float | None = None,
+    error: type[ModarmError] = ModarmError,
+    lo_open: bool = False,
+) -> np.ndarray:
+    """`value` (a number, a nested list or an array) as a float64 array when it holds finite
+    real numbers only (no booleans, text or ragged lists), each in the range of check_number;
+    else `error` naming `field`, the first bad entry's index and the value."""
+    if _holds_bool(value):
+        raise error(f"{field}: expected numbers, got a boolean in {value!r}")
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise error(f"{field}: expected numbers (a regular array), got {value!r}") from None
+    if not np.all(np.isfinite(arr)):
+        raise error(f"{field}: NaN or infinite value in {arr.tolist()}")
+    ok = _in_range(arr, lo, hi, lo_open)
+    if not np.all(ok):
+        idx = tuple(int(i) for i in np.argwhere(~ok)[0]) if arr.ndim else ()
+        where = "".join(f"[{i}]" for i in idx)
+        raise error(f"{field}{where}: must be a number{_range_text(lo, hi, lo_open)}, "
+                    f"got {arr[idx].item()!r}")  # fmt: skip
+    return arr
+
+
+def as_path(field: str, value, error: type[ModarmError] = ModarmError) -> Path:
+    """`value` as a Path when it is a non-empty str or os.PathLike, else `error` naming
+    `field` and the value."""
+    if not isinstance(value, str | os.PathLike) or not str(value):
+        raise error(f"{field}: expected a file or folder path, got {type(value).__name__} "
+                    f"{value!r}")  # fmt: skip
+    return Path(value)
+
+
+def check_instance(field: str, value, kind: type, error: type[ModarmError] = ModarmError):
+    """`value` when it is a `kind`, else `error` naming `field`, the expected and the given
+    type."""
+    if not isinstance(value, kind):
+        raise error(
+            f"{field}: expected {kind.__name__}, got {type(value).__name__} {value!r}"[:300]
+        )
+    return value
+
+
+def make_output_dir(field: str, path, error: type[ModarmError] = ModarmError) -> Path:
+    """The output folder `path`, created (with its parents) before any work; `error` naming
+    `field` when it is a file or cannot be created."""
+    p = as_path(field, path, error)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise error(f"{field} {p}: cannot create the folder ({e})") from None
+    return p
 
 
 def available_memory() -> int:
@@ -233,7 +317,7 @@ def check_memory(field: str, need: float, what: str, error: type[ModarmError] = 
 def check_output_file(field: str, path, error: type[ModarmError] = ModarmError) -> Path:
     """A file path to write to, checked before any work: not a folder, in a folder that
     exists (else `error` naming `field` and the path)."""
-    p = Path(path)
+    p = as_path(field, path, error)
     if p.is_dir():
         raise error(f"{field}: {p} is a folder; give a file path")
     if not p.parent.is_dir():
