@@ -51,7 +51,10 @@ CASES = {
     "sample_tasks n": (lambda lib: sample_tasks(0, -1), "n: must be an integer >= 1"),
     "sample_tasks p_o": (lambda lib: sample_tasks(0, 3, p_o=1.5), "p_o: must be a finite number"),
     "sample_tasks key": (lambda lib: sample_tasks("k", 3), "key: "),
-    "fk nan": (lambda lib: M.forward_kinematics(lib, KNOWN, [[np.nan] * 4]), "q: non-finite"),
+    "fk nan": (
+        lambda lib: M.forward_kinematics(lib, KNOWN, [[np.nan] * 4]),
+        "q: NaN or infinite value",
+    ),
     "fk text": (lambda lib: M.forward_kinematics(lib, KNOWN, "zero"), "q: expected joint angles"),
 }
 

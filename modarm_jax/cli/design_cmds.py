@@ -18,10 +18,11 @@ from modarm_jax.cli.options import (
     add_ik_options,
     constraints_from_args,
     ik_config_from_args,
+    seed_from_args,
     with_payload_from_args,
 )
 from modarm_jax.errors import ModarmError
-from modarm_jax.host import check_output_file, format_table
+from modarm_jax.host import check_output_file, format_table, make_output_dir
 from modarm_jax.objective import NMAX
 
 SEARCH_FILES = ["design.json", "arm.urdf", "arm.xml", "result.json", "report.md"]
@@ -118,6 +119,7 @@ def cmd_check(args) -> int:
     from modarm_jax.tasks import load_tasks
 
     cfg = ik_config_from_args(args)
+    seed_from_args(args)
     if args.json:
         check_output_file("--json", args.json)
     lib = library_from_args(args)
@@ -164,21 +166,13 @@ def cmd_export(args) -> int:
 
 
 def _check_search_args(args) -> None:
+    seed_from_args(args)
     if args.method != "ddqn" and args.checkpoint:
         raise ModarmError("search: --checkpoint is only for --method ddqn")
     if args.budget is not None and args.budget < 1:
         raise ModarmError(f"search: --budget must be >= 1, got {args.budget}")
     if args.max_modules is not None and not 2 <= args.max_modules <= NMAX:
         raise ModarmError(f"search: --max-modules must be in 2..{NMAX}, got {args.max_modules}")
-
-
-def _make_out(path: str) -> Path:
-    out = Path(path)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ModarmError(f"search: --out {out}: cannot create the folder ({e})") from None
-    return out
 
 
 def _run_search(args, tasks, lib):
@@ -233,7 +227,7 @@ def cmd_search(args) -> int:
     _check_search_args(args)
     lib = library_from_args(args)
     tasks = with_payload_from_args(args, load_tasks(args.tasks))
-    out = _make_out(args.out)
+    out = make_output_dir("search: --out", args.out)
     res = _run_search(args, tasks, lib)
     print(res)
     design = lib.design(res.design)

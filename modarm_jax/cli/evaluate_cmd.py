@@ -12,10 +12,11 @@ from modarm_jax.cli.options import (
     add_ik_options,
     ik_config_from_args,
     payload_from_args,
+    seed_from_args,
     with_payload_from_args,
 )
 from modarm_jax.errors import WorkspaceError
-from modarm_jax.host import check_int
+from modarm_jax.host import check_int, make_output_dir
 
 
 def _check_args(args: argparse.Namespace):
@@ -39,6 +40,9 @@ def _check_args(args: argparse.Namespace):
         raise WorkspaceError(
             f"--p-obstacle: must be a probability in [0, 1], got {args.p_obstacle}"
         )
+    seed_from_args(args)
+    if args.out:
+        make_output_dir("--out", args.out, WorkspaceError)
     return direction, region, eps_p, eps_n
 
 

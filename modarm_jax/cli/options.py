@@ -40,6 +40,15 @@ def add_constraint_options(parser: argparse.ArgumentParser) -> None:
                         "check (default: each task's payload field, else 0)")  # fmt: skip
 
 
+SEED_RANGE = (-(2**63), 2**63 - 1)  # what a PRNG key's seed may be (64 bits)
+
+
+def seed_from_args(args: argparse.Namespace, lo: int = SEED_RANGE[0]) -> int | None:
+    """--seed checked to fit a PRNG key's 64 bits (from `lo`; a ModarmError naming the
+    option), or None when not given."""
+    return None if args.seed is None else check_int("--seed", args.seed, lo, SEED_RANGE[1])
+
+
 def constraints_from_args(args: argparse.Namespace) -> str:
     """ "paper" with --paper-checks, else "physical"."""
     return "paper" if getattr(args, "paper_checks", False) else "physical"
@@ -52,11 +61,9 @@ def payload_from_args(args: argparse.Namespace) -> float | None:
     if value is None:
         return None
     from modarm_jax.errors import ModarmError
-    from modarm_jax.tasks import MAX_PAYLOAD
+    from modarm_jax.tasks import check_payloads
 
-    if not 0.0 <= value <= MAX_PAYLOAD:  # NaN fails too
-        raise ModarmError(f"--payload: a payload must be 0..{MAX_PAYLOAD:g} kg, got {value}")
-    return value
+    return float(check_payloads(value, 1, "--payload", ModarmError)[0])
 
 
 def with_payload_from_args(args: argparse.Namespace, tasks):

@@ -9,8 +9,9 @@ import time
 from pathlib import Path
 
 from modarm_jax.cli.library_cmds import library_from_args
-from modarm_jax.cli.options import PresetChoices
+from modarm_jax.cli.options import PresetChoices, seed_from_args
 from modarm_jax.errors import ModarmError
+from modarm_jax.host import check_number
 
 ALGOS = ("ddqn_per", "ddqn", "dqn")
 ALGO_LABELS = {"ddqn_per": "DDQN+PER", "ddqn": "DDQN", "dqn": "DQN"}
@@ -57,6 +58,8 @@ def cmd_train(args) -> int:
 
     if args.rounds is not None and args.rounds < 1:
         raise ModarmError(f"train: --rounds must be >= 1, got {args.rounds}")
+    seed_from_args(args, lo=0)
+    check_number("--checkpoint-every", args.checkpoint_every, 0.0)
     algos = ALGOS if args.algo == "all" else (args.algo,)
     overrides = {} if args.rounds is None else {"num_rounds": args.rounds}
     configs = {a: preset(args.preset, algo=a, **overrides) for a in algos}  # errors before work

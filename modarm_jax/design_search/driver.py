@@ -20,17 +20,24 @@ import numpy as np
 from modarm_jax import program_cache
 from modarm_jax.design_search.beam import QFn, task_features
 from modarm_jax.design_search.diagnosis import diagnose
-from modarm_jax.design_search.methods import GAConfig, run_exhaustive, run_ga, run_random
+from modarm_jax.design_search.methods import (
+    GAConfig,
+    check_ga,
+    run_exhaustive,
+    run_ga,
+    run_random,
+)
 from modarm_jax.design_search.qnet import QSource, resolve_q_fn, run_ddqn
 from modarm_jax.design_search.result import Candidate, SearchResult, TaskFailure
 from modarm_jax.design_search.scorer import Scorer, make_scorer, ranked
 from modarm_jax.design_search.space import count_designs
-from modarm_jax.errors import ModarmError
-from modarm_jax.host import check_int, check_memory
+from modarm_jax.errors import LibraryError, ModarmError, TaskError
+from modarm_jax.host import as_path, check_int, check_memory
 from modarm_jax.ik import IKConfig, with_constraints
 from modarm_jax.library import Library, load_library
 from modarm_jax.objective import NMAX, W_J, W_M
 from modarm_jax.reach import Evaluation, evaluate
+from modarm_jax.reach.evaluation import check_config, check_weights
 from modarm_jax.tasks import Tasks, load_tasks, pad_boxes, task_bucket
 
 __all__ = ["METHODS", "DEFAULT_BUDGET", "SEARCH_IK", "FINAL_IK", "BATCH_SIZES", "search"]
@@ -93,8 +100,10 @@ def search(
     returns the best design so far (interrupted=True).
     """
     t0 = time.perf_counter()
-    ik_config = with_constraints(ik_config, constraints)
-    final_config = with_constraints(final_config, constraints)
+    ik_config = with_constraints(check_config(ik_config, "search: ik_config"), constraints)
+    final_config = with_constraints(check_config(final_config, "search: final_config"), constraints)
+    w_j, w_m = check_weights(w_j, w_m)
+    check_ga(ga)
     notes: list[str] = []
     a = _checked_args(
         tasks, library, method, budget, top_k, max_modules, batch_sizes, q_fn, checkpoint,
@@ -134,19 +143,23 @@ def _checked_args(
     if method not in METHODS:
         raise ModarmError(f"search: method must be one of {', '.join(METHODS)}, got {method!r}")
     if not isinstance(tasks, Tasks):
-        tasks = load_tasks(tasks)
+        tasks = load_tasks(as_path("search: tasks", tasks, TaskError))
     if library is None:
         from modarm_jax.library import default_library_path
 
         library = default_library_path()
     if not isinstance(library, Library):
-        library = load_library(library)
+        library = load_library(as_path("search: library", library, LibraryError))
     budget = DEFAULT_BUDGET[method] if budget is None else check_int("search: budget", budget, 1)
     per_design = 1024 + 24 * len(tasks)  # a scored design: its modules and per-task answers
     check_memory("search: budget", budget * per_design, f"scoring {budget:,} designs")
     top_k = check_int("search: top_k", top_k, 0)
+    if not isinstance(batch_sizes, Sequence) or isinstance(batch_sizes, str):
+        raise ModarmError(f"search: batch_sizes: expected a list of integers >= 1, got "
+                          f"{batch_sizes!r}")  # fmt: skip
     batch_sizes = (
-        tuple(check_int("search: batch_sizes", int(b), 1) for b in batch_sizes) or BATCH_SIZES
+        tuple(check_int(f"search: batch_sizes[{i}]", b, 1) for i, b in enumerate(batch_sizes))
+        or BATCH_SIZES
     )
     max_modules = _checked_max_modules(library, method, max_modules, budget, notes)
     if method != "ddqn" and checkpoint is not None:

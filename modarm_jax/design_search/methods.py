@@ -17,6 +17,7 @@ from modarm_jax.design_search.space import (
     mutate,
     sample_design,
 )
+from modarm_jax.host import check_instance, check_int, check_number
 from modarm_jax.library import Library
 
 __all__ = ["GAConfig"]
@@ -43,6 +44,27 @@ class GAConfig:
     immigrants: float = 0.25
     shaping: float = 4.0
     shaping_scale: float = 0.1
+
+
+# each GAConfig field: (integer?, lo, hi); rates and shares are probabilities
+_GA_RANGES = {"population": (True, 2, None), "elites": (True, 0, None), "tournament": (True, 1, None),
+              "crossover_rate": (False, 0.0, 1.0), "mutation_rate": (False, 0.0, 1.0),
+              "max_stall": (True, 1, None), "immigrants": (False, 0.0, 1.0),
+              "shaping": (False, 0.0, None), "shaping_scale": (False, 0.0, None)}  # fmt: skip
+
+
+def check_ga(ga) -> GAConfig:
+    """ga when it is a GAConfig with every field in range (elites fewer than the population,
+    shaping_scale > 0); else a ModarmError naming the field and value."""
+    check_instance("search: ga", ga, GAConfig)
+    for name, (integer, lo, hi) in _GA_RANGES.items():
+        field, v = f"search: ga.{name}", getattr(ga, name)
+        if integer:
+            check_int(field, v, lo, hi)
+        else:
+            check_number(field, v, lo, hi, lo_open=name == "shaping_scale")
+    check_int("search: ga.elites", ga.elites, 0, ga.population - 1)
+    return ga
 
 
 def run_exhaustive(sc: Scorer, library: Library, max_modules: int, rng) -> None:

@@ -11,7 +11,9 @@ from typing import NamedTuple
 import numpy as np
 
 from modarm_jax.errors import ModarmError
+from modarm_jax.host import check_int
 from modarm_jax.library import Library
+from modarm_jax.objective import NMAX
 
 __all__ = [
     "ModuleSets",
@@ -58,7 +60,8 @@ def _fits(s: ModuleSets, d: Sequence[str]) -> bool:
 
 def count_designs(library: Library, max_modules: int) -> int:
     """Number of valid complete designs with 2..max_modules modules (base, middles, end),
-    respecting the library's connector rules."""
+    respecting the library's connector rules; max_modules 2..NMAX."""
+    max_modules = check_int("max_modules", max_modules, 2, NMAX)
     s = module_sets(library)
     if (nxt := s.nxt) is not None:
         total, ways = 0, dict.fromkeys(s.bases, 1)  # ways: prefixes ending in each module

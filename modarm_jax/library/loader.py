@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from modarm_jax.errors import DesignError, LibraryError
-from modarm_jax.host import check_int, read_json
+from modarm_jax.host import as_path, check_instance, check_int, read_json
 from modarm_jax.library.modules import GENDERS, IN_LINK, TOOL_LINK, Connector, Design, Module
 from modarm_jax.library.urdf import load_module
 from modarm_jax.objective import NMAX
@@ -216,7 +216,7 @@ def load_library(path: str | Path = "library") -> Library:
     """Load every `*.urdf` in a folder (plus an optional `library.json` with settings such as
     {"max_joints_per_module": 2} and connector rules, see `_parse_connectors` and
     library/README.md); raises LibraryError naming file, element and value."""
-    path = Path(path)
+    path = as_path("library", path, LibraryError)
     if not path.is_dir():
         raise LibraryError(f"{path}: library folder does not exist")
     settings: dict = {}
@@ -252,7 +252,8 @@ def load_library(path: str | Path = "library") -> Library:
 
 def load_design(path: str | Path, library: Library) -> Design:
     """Read a design file {"modules": [names...]} and validate it against the library."""
-    path = Path(path)
+    check_instance("library", library, Library, DesignError)
+    path = as_path("path", path, DesignError)
     data = read_json(path, DesignError)
     if isinstance(data, list):
         names = data
@@ -277,13 +278,18 @@ def default_library_path() -> Path:
 
 def as_design(library: Library, design) -> Design:
     """A Design as it is, or the library's design of a sequence of module names."""
+    check_instance("library", library, Library, DesignError)
     return design if isinstance(design, Design) else library.design(design)
 
 
 def as_designs(library: Library, designs) -> list[Design]:
     """Accept a Design, a list of names, or a list of either."""
+    check_instance("library", library, Library, DesignError)
     if isinstance(designs, Design):
         return [designs]
+    if not isinstance(designs, Sequence) or isinstance(designs, str):
+        raise DesignError(f"designs: expected a Design, a list of module names or a list of "
+                          f"them, got {type(designs).__name__} {designs!r}")  # fmt: skip
     if isinstance(designs, Sequence) and designs and all(isinstance(n, str) for n in designs):
         return [library.design(designs)]
     out = []

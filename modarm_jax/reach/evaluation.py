@@ -17,7 +17,14 @@ import numpy as np
 
 from modarm_jax import program_cache
 from modarm_jax.errors import ModarmError, TaskError
-from modarm_jax.host import check_memory, tree_take
+from modarm_jax.host import (
+    check_instance,
+    check_int,
+    check_memory,
+    check_number,
+    check_numbers,
+    tree_take,
+)
 from modarm_jax.ik import (
     Boxes,
     IKConfig,
@@ -33,7 +40,7 @@ from modarm_jax.objective import REACH_REWARD, W_J, W_M, design_cost
 from modarm_jax.reach.chain_store import stored_chain
 from modarm_jax.tasks import Tasks, inside_boxes, pad_boxes
 
-__all__ = ["DEFAULT_IK", "Evaluation", "evaluate", "cached_chain"]
+__all__ = ["DEFAULT_IK", "Evaluation", "evaluate", "cached_chain", "check_weights"]
 
 # The default solver of evaluate and `modarm check`: one re-seeded start per target, then 8
 # starts for the failures only (ik.solve_two_stage), with the first stage's iterations so the
@@ -153,22 +160,38 @@ def evaluate(
     if not isinstance(tasks, Tasks):
         raise TaskError(f"tasks: expected Tasks (load_tasks, make_tasks or sample_tasks), got "
                         f"{type(tasks).__name__}")  # fmt: skip
+    check_instance("library", library, Library)
     ds = as_designs(library, designs)
     n = len(ds) * len(tasks)
     check_memory("evaluate", n * BYTES_PER_LANE, f"{len(ds):,} designs x {len(tasks):,} tasks")
+    w_j, w_m = check_weights(w_j, w_m)
+    chunk = check_int("chunk", chunk, 1)
+    if num_slots is not None:
+        num_slots = check_int("num_slots", num_slots, 1, NUM_SLOTS)
+    if not isinstance(fixed_shapes, bool):
+        raise ModarmError(f"fixed_shapes: expected True or False, got {fixed_shapes!r}")
+    cfg = with_constraints(check_config(ik_config or DEFAULT_IK), constraints)
+    prm = check_params(ik_params or IKParams())
     if chains is None:
         chains = _design_chains(ds, num_slots, fixed_shapes)
+    elif not isinstance(chains, list | tuple) or len(chains) != len(ds):
+        raise ModarmError(f"chains: expected a list of {len(ds)} Chain (one per design), got "
+                          f"{type(chains).__name__}")  # fmt: skip
     key = program_cache.as_key(key)
-    cfg = with_constraints(ik_config or DEFAULT_IK, constraints)
     if cfg.torques:
         warn_without_efforts(library)
     eps_p = np.asarray(tasks.eps_p, dtype=np.float64)
     eps_n = np.asarray(tasks.eps_n, dtype=np.float64)
-    prm = check_params(ik_params or IKParams())
     prm = prm.replace(eps_p=float(eps_p.min()), eps_n=float(eps_n.min()))
     pairs = cfg.self_collision and len(ds) == 1 and not fixed_shapes
     lanes = _solve_lanes(_stack_np(chains), len(ds), tasks, key, cfg, prm, chunk, pairs)
     return _evaluation(ds, tasks, lanes, eps_p, eps_n, w_j, w_m, cfg)
+
+
+def check_weights(w_j, w_m) -> tuple[float, float]:
+    """The cost weights w_j [1/joint] and w_m [1/kg] of F as floats: finite numbers >= 0
+    (ModarmError naming the weight and value)."""
+    return check_number("w_j", w_j, 0.0), check_number("w_m", w_m, 0.0)
 
 
 def _design_chains(ds: list[Design], num_slots: int | None, fixed_shapes: bool) -> list[Chain]:
@@ -311,13 +334,32 @@ def warn_without_efforts(library: Library) -> None:
         )
 
 
-def check_params(params: IKParams) -> IKParams:
-    """params with its self_margin checked: a finite number >= 0 [m] (ModarmError)."""
-    m = params.self_margin
-    if (
-        isinstance(m, bool)
-        or not np.all(np.isfinite(np.asarray(m, float)))
-        or np.any(np.asarray(m, float) < 0)
-    ):
-        raise ModarmError(f"ik_params.self_margin: must be a finite number >= 0 [m], got {m!r}")
+# the lowest value of each IKConfig count (stage 2 and the re-seeding may be off: 0)
+_CONFIG_LOW = {"iterations": 1, "restarts": 1, "reseed_every": 0, "stage2_restarts": 0,
+               "stage2_iterations": 0, "stage2_min_batch": 1, "collision_candidates": 0}  # fmt: skip
+# the range of each IKParams number: (lo, lo_open); the tolerances and step sizes are > 0
+_PARAMS_LOW = {"damping": (0.0, True), "eps_p": (0.0, True), "eps_n": (0.0, True),
+               "max_step": (0.0, True), "null_gain": (0.0, False), "dir_weight": (0.0, False),
+               "max_err": (0.0, True), "keep_p": (0.0, False), "keep_n": (0.0, False),
+               "self_margin": (0.0, False)}  # fmt: skip
+
+
+def check_config(config, field: str = "ik_config", error: type[ModarmError] = ModarmError):
+    """config when it is an IKConfig whose counts are integers in range (iterations, restarts
+    >= 1; the others >= 0) and whose switches are booleans; else `error` naming the field."""
+    check_instance(field, config, IKConfig, error)
+    for name, lo in _CONFIG_LOW.items():
+        check_int(f"{field}.{name}", getattr(config, name), lo, error=error)
+    for name in ("floor", "self_collision", "torques"):
+        if not isinstance(getattr(config, name), bool):
+            raise error(f"{field}.{name}: expected True or False, got {getattr(config, name)!r}")
+    return config
+
+
+def check_params(params, field: str = "ik_params", error: type[ModarmError] = ModarmError):
+    """params when it is an IKParams of finite numbers (or arrays of them), the tolerances and
+    step sizes > 0, the gains and margins >= 0; else `error` naming the field and value."""
+    check_instance(field, params, IKParams, error)
+    for name, (lo, lo_open) in _PARAMS_LOW.items():
+        check_numbers(f"{field}.{name}", getattr(params, name), lo, None, error, lo_open)
     return params

@@ -36,9 +36,16 @@ def select_devices(devices) -> tuple:
         if n > len(local):
             raise WorkspaceError(f"devices: {n} requested, only {len(local)} local devices")
         return local[:n]
-    out = tuple(devices)
+    try:
+        out = tuple(devices)
+    except TypeError:
+        raise WorkspaceError(f"devices: expected a count or a list of JAX devices, got "
+                             f"{devices!r}") from None  # fmt: skip
     if not out:
         raise WorkspaceError("devices: empty device list")
+    bad = [d for d in out if not isinstance(d, jax.Device)]
+    if bad:
+        raise WorkspaceError(f"devices: expected JAX devices (jax.devices()), got {bad[0]!r}")
     return out
 
 

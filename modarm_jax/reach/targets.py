@@ -13,7 +13,7 @@ import numpy as np
 
 from modarm_jax import program_cache
 from modarm_jax.errors import ModarmError, TaskError, WorkspaceError
-from modarm_jax.host import check_int, read_json
+from modarm_jax.host import check_int, check_number, read_json
 from modarm_jax.tasks import (
     BASE_KEEPOUT,
     CELL,
@@ -45,10 +45,8 @@ _SAMPLE_BLOCK = 8192  # targets per sampling call: one fixed shape, so prefixes 
 
 def check_positive(field: str, value) -> float:
     """`value` as a float when it is a finite number > 0 (not a bool), else WorkspaceError
-    naming `field`."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 < value < np.inf:
-        raise WorkspaceError(f"{field}: must be a number > 0, got {value!r}")
-    return float(value)
+    naming `field` (host.check_number)."""
+    return check_number(field, value, 0.0, None, WorkspaceError, lo_open=True)
 
 
 def parse_direction(value, field: str = "direction") -> np.ndarray:
@@ -241,10 +239,7 @@ def target_arrays(targets, k_sample, region, direction, eps_p, eps_n, payload=0.
             raise WorkspaceError("payload: Tasks carry their own payload field; give it there")
         pay = np.asarray(targets.payload, np.float32)
     else:
-        try:
-            pay = check_payloads(payload, len(pos)).astype(np.float32)
-        except TaskError as e:
-            raise WorkspaceError(str(e)) from None
+        pay = check_payloads(payload, len(pos), error=WorkspaceError).astype(np.float32)
     return pos, dirs, ep, en, pay, boxes
 
 

@@ -23,12 +23,12 @@ from types import SimpleNamespace
 import jax
 import numpy as np
 
-from modarm_jax.host import check_int, check_memory, tree_take
+from modarm_jax.host import check_instance, check_int, check_memory, tree_take
 from modarm_jax.ik import IKConfig, IKParams, IKResult, stage2_improves
-from modarm_jax.kinematics import Chain, trim_spheres, with_self_pairs
-from modarm_jax.library import Design, Library
+from modarm_jax.kinematics import NUM_SLOTS, Chain, trim_spheres, with_self_pairs
+from modarm_jax.library import Design, Library, as_design
 from modarm_jax.reach import sharding
-from modarm_jax.reach.evaluation import cached_chain, check_params
+from modarm_jax.reach.evaluation import cached_chain, check_config, check_params
 from modarm_jax.reach.sharding import DEFAULT_CHUNK, Placement, Stage
 from modarm_jax.reach.targets import (
     WorkspaceError,
@@ -46,6 +46,7 @@ from modarm_jax.tasks import (
     TASK_SPACE_LO,
     Tasks,
     box_bucket,
+    check_payloads,
     inside_boxes,
     pad_box_arrays,
 )
@@ -78,9 +79,16 @@ class _Settings:
 
 
 def _check_settings(library, design, targets, key, obstacles, chunk, devices, region, direction,
-                    eps_p, eps_n, ik_config, two_stage) -> _Settings:  # fmt: skip
+                    eps_p, eps_n, ik_config, ik_params, two_stage, num_slots, payload) -> _Settings:  # fmt: skip
     """Every argument checked (WorkspaceError names it) before anything compiles."""
+    check_instance("library", library, Library, WorkspaceError)
     chunk = check_int("chunk", chunk, 1, error=WorkspaceError)
+    if num_slots is not None:
+        check_int("num_slots", num_slots, 1, NUM_SLOTS, WorkspaceError)
+    _check_memory(targets)
+    if isinstance(targets, int | np.integer) and not isinstance(targets, bool):
+        check_int("targets", targets, 1, error=WorkspaceError)
+        check_payloads(payload, int(targets), error=WorkspaceError)  # before sampling
     eps_p = check_positive("eps_p", eps_p)
     eps_n = check_positive("eps_n", eps_n)
     devs = sharding.select_devices(devices)
@@ -95,13 +103,12 @@ def _check_settings(library, design, targets, key, obstacles, chunk, devices, re
     elif isinstance(targets, int | np.integer) and not isinstance(targets, bool):
         region = np.stack([TASK_SPACE_LO, TASK_SPACE_HI])
     extra = obstacle_boxes(obstacles)
-    cfg = ik_config or WORKSPACE_IK
-    if cfg.restarts < 1 or cfg.iterations < 1:
-        raise WorkspaceError(
-            f"ik_config: restarts and iterations must be >= 1, got {cfg.restarts}, {cfg.iterations}"
-        )
+    cfg = check_config(ik_config or WORKSPACE_IK, error=WorkspaceError)
+    check_params(ik_params or IKParams(), error=WorkspaceError)
     two_stage = two_stage and cfg.has_stage2
-    d = design if isinstance(design, Design) else library.design(design)
+    d = as_design(library, design)
+    if num_slots is not None and num_slots < d.num_joints:
+        raise WorkspaceError(f"num_slots: {num_slots} < the design's {d.num_joints} joints")
     k_sample, k1, k2 = stage_keys(as_key(key))
     return _Settings(chunk, eps_p, eps_n, devs, direction, region, extra, cfg, two_stage, d,
                      k_sample, k1, k2)  # fmt: skip
@@ -183,10 +190,7 @@ def _chain_and_params(d: Design, num_slots, ik_params, ep, en) -> tuple[Chain, I
     and the IK parameters with the smallest tolerances of the targets, float32."""
     if num_slots is None:
         num_slots = max(1, d.num_joints)
-    elif num_slots < d.num_joints:
-        raise WorkspaceError(f"num_slots: {num_slots} < the design's {d.num_joints} joints")
-    prm = check_params(ik_params or IKParams())
-    prm = prm.replace(eps_p=float(ep.min()), eps_n=float(en.min()))
+    prm = (ik_params or IKParams()).replace(eps_p=float(ep.min()), eps_n=float(en.min()))
     chain = workspace_chain(d, num_slots, float(prm.self_margin))
     prm = jax.tree.map(np.float32, prm)
     return chain, prm
@@ -439,8 +443,7 @@ def workspace_map(
     """
     t_start = time.perf_counter()
     s = _check_settings(library, design, targets, key, obstacles, chunk, devices, region,
-                        direction, eps_p, eps_n, ik_config, two_stage)  # fmt: skip
-    _check_memory(targets)
+                        direction, eps_p, eps_n, ik_config, ik_params, two_stage, num_slots, payload)  # fmt: skip
     t0 = time.perf_counter()
     pos, dirs, ep, en, pay, task_boxes = target_arrays(targets, s.k_sample, s.region, s.direction,
                                                        s.eps_p, s.eps_n, payload)  # fmt: skip

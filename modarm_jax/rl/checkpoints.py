@@ -15,7 +15,7 @@ import numpy as np
 from flax import serialization
 
 from modarm_jax.errors import ModarmError
-from modarm_jax.host import atomic_write, to_jsonable
+from modarm_jax.host import as_path, atomic_write, to_jsonable
 from modarm_jax.library import Library, load_library
 from modarm_jax.rl.design_env import make_design_env
 from modarm_jax.rl.env import Env, EnvParams
@@ -100,7 +100,7 @@ def load_checkpoint(
     path: str | Path, with_state: bool = True, env: Env | None = None
 ) -> Checkpoint:
     """Read a run directory written by train_design (raises ModarmError if incomplete)."""
-    path = Path(path)
+    path = as_path("path", path)
     ck = _read_config(path)
     if with_state:
         blob = path / "checkpoint.msgpack"

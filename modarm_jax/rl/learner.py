@@ -24,6 +24,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from modarm_jax import program_cache
+from modarm_jax.errors import ConfigError, ModarmError
+from modarm_jax.host import check_instance, check_int, check_number, check_numbers
 from modarm_jax.rl import dqn as dqn
 from modarm_jax.rl import replay as replay
 from modarm_jax.rl.env import (
@@ -82,9 +85,25 @@ class TrainConfig:
         return self.num_rounds * self.actions_per_round
 
     def __post_init__(self):
-        dqn.algo_flags(self.algo)  # validates
+        for f in dataclasses.fields(self):
+            check_train_field(f.name, getattr(self, f.name))
         if self.replay_capacity < self.num_envs:
-            raise ValueError("replay_capacity must be >= num_envs")
+            raise ConfigError(f"replay_capacity: must be >= num_envs ({self.num_envs}), got "
+                              f"{self.replay_capacity}")  # fmt: skip
+
+
+def check_train_field(name: str, value) -> None:
+    """One TrainConfig field checked (ConfigError naming it and the value): algo one of
+    dqn.ALGOS, max_grad_norm None or a finite number > 0, every other field an integer >= 1
+    (learning_starts >= 0)."""
+    if name == "algo":
+        if value not in dqn.ALGOS:
+            raise ConfigError(f"algo: unknown algo {value!r}; choose from {list(dqn.ALGOS)}")
+    elif name == "max_grad_norm":
+        if value is not None:
+            check_number(name, value, 0.0, None, ConfigError, lo_open=True)
+    else:
+        check_int(name, value, 0 if name == "learning_starts" else 1, error=ConfigError)
 
 
 @struct.dataclass
@@ -101,6 +120,31 @@ class HParams:
     eps_decay: float = 1e-4
     priority_eps: float = 1e-6
     env: EnvParams = struct.field(default_factory=EnvParams)
+
+
+# the range of each HParams number: (lo, hi); the learning rate and priority_eps are > 0
+HPARAM_RANGES = {"learning_rate": (0.0, None), "gamma": (0.0, 1.0), "alpha": (0.0, None),
+                 "beta": (0.0, 1.0), "eps_start": (0.0, 1.0), "eps_end": (0.0, 1.0),
+                 "eps_decay": (0.0, None), "priority_eps": (0.0, None)}  # fmt: skip
+_OPEN = ("learning_rate", "priority_eps")
+
+
+def check_hparam(
+    name: str, value, field: str | None = None, error: type[ModarmError] = ConfigError
+) -> np.ndarray:
+    """One HParams number (or an array of them, for vmapped sweeps) checked against
+    HPARAM_RANGES: finite, in range (`error` naming `field`, default the name, and the
+    value)."""
+    lo, hi = HPARAM_RANGES[name]
+    return check_numbers(field or name, value, lo, hi, error, lo_open=name in _OPEN)
+
+
+def check_hparams(hp) -> HParams:
+    """hp when it is an HParams whose numbers are in range (ConfigError naming the field)."""
+    check_instance("hparams", hp, HParams, ConfigError)
+    for name in HPARAM_RANGES:
+        check_hparam(name, getattr(hp, name), f"hparams.{name}")
+    return hp
 
 
 PAPER_CONFIG = TrainConfig()  # Table 3: 100 rounds x 150 actions, replay 1e6, batch 12, ...
@@ -283,6 +327,7 @@ def make_train_fns(config: TrainConfig, env: Env | None = None) -> TrainFns:
 def make_train(config: TrainConfig, env: Env | None = None) -> Callable:
     """train(key, hparams) -> (TrainState, metrics dict of [num_iterations] arrays); pure and
     jittable, e.g. jax.jit(jax.vmap(jax.vmap(train, in_axes=(0, None)), in_axes=(None, 0)))."""
+    check_instance("config", config, TrainConfig, ConfigError)
     return make_train_fns(config, env).train
 
 
@@ -342,6 +387,9 @@ def run_training(
     Returns (final state, list of per-chunk summaries incl. "steps" and "steps_per_s")."""
     from tqdm.auto import tqdm
 
+    check_instance("config", config, TrainConfig, ConfigError)
+    check_hparams(hparams)
+    key = program_cache.as_key(key)
     init, run = jitted(config, _default_env() if env is None else env)
     if state is None:
         state = init(key, hparams)

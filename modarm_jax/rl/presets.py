@@ -79,13 +79,9 @@ def preset(name: str, **overrides) -> tuple[TrainConfig, HParams]:
     bad = set(overrides) - fields
     if bad:
         raise ModarmError(f"unknown TrainConfig fields {sorted(bad)}")
-    if "num_rounds" in overrides and (
-        not isinstance(overrides["num_rounds"], int) or overrides["num_rounds"] < 1
-    ):
-        raise ModarmError(f"rounds must be an integer >= 1, got {overrides['num_rounds']!r}")
     try:
         return dataclasses.replace(config, **overrides), hp
-    except ValueError as e:  # e.g. an unknown algo
+    except ValueError as e:  # a field out of range (TrainConfig's checks), e.g. an unknown algo
         raise ModarmError(f"preset {name!r}: {e}") from None
 
 

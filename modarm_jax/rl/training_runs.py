@@ -22,8 +22,14 @@ import jax
 import numpy as np
 from flax import serialization
 
-from modarm_jax.errors import ModarmError
-from modarm_jax.host import atomic_write, check_int
+from modarm_jax.errors import ConfigError, ModarmError, TaskError
+from modarm_jax.host import (
+    atomic_write,
+    check_instance,
+    check_int,
+    check_number,
+    make_output_dir,
+)
 from modarm_jax.ik import IKConfig
 from modarm_jax.library import Library, default_library_path, load_library
 from modarm_jax.rl.checkpoints import (
@@ -35,8 +41,9 @@ from modarm_jax.rl.checkpoints import (
 )
 from modarm_jax.rl.design_env import make_design_env
 from modarm_jax.rl.env import Env
-from modarm_jax.rl.learner import HParams, TrainConfig, TrainState, run_training
+from modarm_jax.rl.learner import HParams, TrainConfig, TrainState, check_hparams, run_training
 from modarm_jax.rl.presets import ENV_IK_CONFIG, PRESETS, hparams_for_tasks
+from modarm_jax.tasks import Tasks
 
 __all__ = ["TrainingInterrupted", "METRIC_FIELDS", "ROUND_FIELDS", "train_design"]
 
@@ -113,18 +120,24 @@ def _is_number(text: str) -> bool:
 # ------------------------------------------------------------------------------ set-up
 
 
-def _make_out_dir(out: Path) -> None:
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ModarmError(f"train: --out {out}: cannot create the folder ({e})") from None
-
-
 def _as_library(library: Library | str | Path | None) -> Library:
     """`library`, loaded when given as a folder (None: the bundled library)."""
     if library is None or isinstance(library, str | Path):
         library = load_library(library or default_library_path())
-    return library
+    return check_instance("library", library, Library)
+
+
+def _check_args(config, hparams, seed, checkpoint_every_s, tasks) -> None:
+    """train_design's settings checked before any work (a ModarmError naming each)."""
+    if config is not None:
+        check_instance("config", config, TrainConfig, ConfigError)
+    if hparams is not None:
+        check_hparams(hparams)
+    if seed is not None:
+        check_int("seed", seed, 0, 2**63 - 1)
+    check_number("checkpoint_every_s", checkpoint_every_s, 0.0)
+    if tasks is not None:
+        check_instance("tasks", tasks, Tasks, TaskError)
 
 
 def _check_resumable(out: Path, library: Library, config: TrainConfig | None, tasks) -> Checkpoint:
@@ -238,8 +251,8 @@ def train_design(
     `checkpoint_every_s` [s] old; one after every chunk with 0) stays intact and metrics.csv /
     rounds.csv keep only the rows up to it. `tasks`: train on these tasks (Tasks) instead of
     random ones; the reach test then uses their strictest tolerances (hparams_for_tasks)."""
-    out = Path(out)
-    _make_out_dir(out)
+    _check_args(config, hparams, seed, checkpoint_every_s, tasks)
+    out = make_output_dir("train: --out", out)
     library = _as_library(library)
     state = None
     have = resume and (out / "checkpoint.msgpack").exists() and (out / "config.json").exists()
@@ -250,7 +263,7 @@ def train_design(
                               "--out or --no-resume")  # fmt: skip
         config = ck.config if config is None else config
         hparams, seed = ck.hparams, ck.seed
-    seed = 0 if seed is None else check_int("seed", seed, 0)
+    seed = 0 if seed is None else seed
     config = config or PRESETS["paper"][0]
     hparams = hparams or PRESETS["paper"][1]
     if tasks is not None and not have:

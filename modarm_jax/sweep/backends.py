@@ -21,7 +21,14 @@ import jax
 import numpy as np
 from flax import serialization
 
-from modarm_jax.host import atomic_write, to_jsonable
+from modarm_jax.host import (
+    as_path,
+    atomic_write,
+    check_instance,
+    check_int,
+    check_number,
+    to_jsonable,
+)
 from modarm_jax.library import Library, default_library_path, load_library
 from modarm_jax.rl import TrainConfig, make_train_fns
 from modarm_jax.sweep.blocks import (
@@ -323,6 +330,17 @@ def _check_backend(backend: str, needs_ray: bool) -> None:
         _import_ray()
 
 
+def _check_resources(num_cpus, cpus_per_task, gpus_per_task, block) -> None:
+    """The Ray resources and the block size, checked before any work (SweepError naming the
+    argument and value)."""
+    if num_cpus is not None:
+        check_int("num_cpus", num_cpus, 1, error=SweepError)
+    check_number("cpus_per_task", cpus_per_task, 0.0, None, SweepError)
+    check_number("gpus_per_task", gpus_per_task, 0.0, None, SweepError)
+    if block is not None:
+        check_int("block", block, 1, error=SweepError)
+
+
 def run_sweep(
     sweep: Sweep,
     out: str | Path | None = None,
@@ -346,9 +364,11 @@ def run_sweep(
     flight. Points whose held-out evaluation changed (other [eval] tasks or restarts) are
     rescored from their saved network without training. backend: "local" (blocks one after
     another in this process) or "ray" (blocks as Ray tasks; see `_run_ray`)."""
+    check_instance("sweep", sweep, Sweep, SweepError)
     _check_backend(backend, needs_ray=not dry_run and not report_only)
+    _check_resources(num_cpus, cpus_per_task, gpus_per_task, block)
     t_start = time.perf_counter()
-    out = Path(out) if out is not None else RESULTS_ROOT / sweep.name
+    out = as_path("out", out, SweepError) if out is not None else RESULTS_ROOT / sweep.name
     if library is None or isinstance(library, str | Path):
         library = load_library(library or sweep.library or default_library_path())
     points = expand(sweep, train_context(library, sweep))

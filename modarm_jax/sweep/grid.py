@@ -12,9 +12,9 @@ from pathlib import Path
 from typing import Any
 
 from modarm_jax.errors import ModarmError
-from modarm_jax.host import check_number, read_input_text
+from modarm_jax.host import as_path, check_number, read_input_text
 from modarm_jax.rl import PRESETS, EnvParams, HParams, TrainConfig, hparams_for_tasks
-from modarm_jax.rl import dqn as dqn
+from modarm_jax.rl.learner import HPARAM_RANGES, check_hparam, check_train_field
 from modarm_jax.tasks import load_tasks
 
 __all__ = [
@@ -28,7 +28,6 @@ PER_ONLY = ("alpha", "beta", "priority_eps")  # no effect without prioritized re
 _CONFIG = {f.name: f for f in dataclasses.fields(TrainConfig)}
 _HP = {f.name for f in dataclasses.fields(HParams)} - {"env"}
 _ENV = {f.name for f in dataclasses.fields(EnvParams)}
-_INT_CONFIG = {n for n in _CONFIG if n not in ("algo", "max_grad_norm")}
 _VEC_ENV = {"target_low", "target_high"}
 _TOP_KEYS = {"name", "preset", "library", "seeds", "block", "ik_restarts", "train_tasks",
              "config", "hparams", "grid", "eval", "plot"}  # fmt: skip
@@ -107,25 +106,20 @@ def _value(file: Path, where: str, name: str, v):
     def bad(why: str) -> SweepError:
         return SweepError(f"{file}: {where} {name} = {v!r}: {why}")
 
-    if name == "algo":
-        if v not in dqn.ALGOS:
-            raise bad(f"unknown algo; choose from {list(dqn.ALGOS)}")
-        return v
-    if name in _INT_CONFIG:
-        if not isinstance(v, int) or isinstance(v, bool):
-            raise bad("expected an integer")
-        low = 0 if name == "learning_starts" else 1
-        if v < low:
-            raise bad(f"must be >= {low}")
-        return v
+    try:
+        if name in _CONFIG:
+            check_train_field(name, v)  # the TrainConfig rule
+            return float(v) if name == "max_grad_norm" else v
+        if name in HPARAM_RANGES:
+            check_hparam(name, v, error=SweepError)
+    except ModarmError as e:
+        raise bad(str(e).split(": ", 1)[-1]) from None
     if name in _VEC_ENV:
         if not (isinstance(v, list) and len(v) == 3 and all(_is_num(x) for x in v)):
             raise bad("expected a list of 3 numbers [m]")
         return tuple(float(x) for x in v)
     if not _is_num(v):
         raise bad("expected a finite number")
-    if name == "max_grad_norm" and v <= 0:
-        raise bad("must be > 0")
     return float(v)
 
 
@@ -369,7 +363,7 @@ def load_sweep(path: str | Path) -> Sweep:
     split the points into compile groups; HParams / EnvParams axes are vmapped. alpha, beta and
     priority_eps have no effect without prioritized replay: for dqn / ddqn they are reset to
     the base value, so the duplicates are trained once."""
-    file = Path(path)
+    file = as_path("grid", path, SweepError)
     data = _read_grid_file(file)
     here = file.resolve().parent
     name, preset = _name_and_preset(file, data)

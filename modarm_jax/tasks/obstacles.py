@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from modarm_jax.errors import TaskError
+from modarm_jax.host import check_numbers
 
 if TYPE_CHECKING:
     from modarm_jax.tasks.task_set import Tasks
@@ -132,26 +133,10 @@ def _boxes_of(spec, field: str, edge: float = CELL) -> np.ndarray:
     return _cubes_to_boxes(arr, edge)
 
 
-def _holds_bool(value) -> bool:
-    """Whether a (nested) list, tuple or array holds a boolean where a number belongs."""
-    if isinstance(value, bool | np.bool_):
-        return True
-    if isinstance(value, np.ndarray):
-        return value.dtype == bool
-    return isinstance(value, list | tuple) and any(_holds_bool(v) for v in value)
-
-
 def _as_float(value, field: str) -> np.ndarray:
-    """value as a float64 array: numbers only (no booleans, strings or ragged lists), finite."""
-    if _holds_bool(value):
-        raise TaskError(f"{field}: expected numbers, got a boolean in {value!r}")
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise TaskError(f"{field}: expected numbers (a regular array), got {value!r}") from None
-    if not np.all(np.isfinite(arr)):
-        raise TaskError(f"{field}: NaN or infinite value in {arr.tolist()}")
-    return arr
+    """value as a float64 array: numbers only (no booleans, strings or ragged lists), finite
+    (host.check_numbers, a TaskError naming the field)."""
+    return check_numbers(field, value, error=TaskError)
 
 
 def _check_boxes(boxes: np.ndarray, field: str) -> None:

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from modarm_jax.errors import TaskError
-from modarm_jax.host import read_json
+from modarm_jax.host import as_path, read_json
 from modarm_jax.tasks.obstacles import (
     CELL,
     TASK_SPACE_HI,
@@ -24,7 +24,7 @@ __all__ = ["load_tasks", "tasks_to_json"]
 
 def load_tasks(path: str | Path) -> Tasks:
     """Read a task file (JSON; format in the README). Errors name the file and field."""
-    path = Path(path)
+    path = as_path("tasks", path, TaskError)
     data = read_json(path, TaskError)
     try:
         return _tasks_from_json(data)

@@ -9,7 +9,8 @@ import jax
 import numpy as np
 
 from modarm_jax import struct
-from modarm_jax.errors import TaskError
+from modarm_jax.errors import ModarmError, TaskError
+from modarm_jax.host import check_numbers
 from modarm_jax.tasks.obstacles import (
     CELL,
     GRID_SHAPE,
@@ -81,8 +82,9 @@ def make_tasks(
     empty task lists."""
     pos, dirs = _targets(positions, directions, check_space)
     T = pos.shape[0]
-    eps_p_arr = np.broadcast_to(_as_float(eps_p, "eps_p"), (T,)).copy()
-    eps_n_arr = np.broadcast_to(_as_float(eps_n, "eps_n"), (T,)).copy()
+    eps_p_arr, eps_n_arr = (
+        _per_task(v, T, name) for name, v in (("eps_p", eps_p), ("eps_n", eps_n))
+    )
     for name, arr in (("eps_p", eps_p_arr), ("eps_n", eps_n_arr)):
         bad = np.flatnonzero(arr <= 0)
         if len(bad):
@@ -104,19 +106,24 @@ def make_tasks(
 MAX_PAYLOAD = 100.0  # [kg]: larger payloads are refused as input errors
 
 
-def check_payloads(payload, T: int) -> np.ndarray:
-    """Payloads [T] [kg]: one number for every task or one per task, each in 0..MAX_PAYLOAD."""
-    arr = _as_float(payload, "payload")  # numbers only, finite
+def _per_task(value, T: int, field: str, error: type[ModarmError] = TaskError) -> np.ndarray:
+    """value [T]: one finite number for every task or one per task (`error` naming `field`)."""
+    arr = check_numbers(field, value, error=error)
     if arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != T):
-        raise TaskError(
-            f"payload: expected one number or {T} (one per task), got shape {arr.shape}"
-        )
-    arr = np.broadcast_to(arr, (T,)).copy()
-    bad = np.flatnonzero(~(np.isfinite(arr) & (arr >= 0) & (arr <= MAX_PAYLOAD)))
+        raise error(f"{field}: expected one number or {T} (one per task), got shape {arr.shape}")
+    return np.broadcast_to(arr, (T,)).copy()
+
+
+def check_payloads(
+    payload, T: int, field: str = "payload", error: type[ModarmError] = TaskError
+) -> np.ndarray:
+    """Payloads [T] [kg]: one number for every task or one per task, each in 0..MAX_PAYLOAD
+    (`error` naming `field`, the task when there are several, and the value)."""
+    arr = _per_task(payload, T, field, error)
+    bad = np.flatnonzero(~((arr >= 0) & (arr <= MAX_PAYLOAD)))
     if len(bad):
-        raise TaskError(
-            f"payload[{bad[0]}]: a payload must be 0..{MAX_PAYLOAD:g} kg, got {arr[bad[0]]}"
-        )
+        where = f"[{bad[0]}]" if np.ndim(payload) else ""
+        raise error(f"{field}{where}: a payload must be 0..{MAX_PAYLOAD:g} kg, got {arr[bad[0]]}")
     return arr
 
 

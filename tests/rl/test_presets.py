@@ -20,7 +20,7 @@ def test_preset_overrides_and_refusals():
         preset("huge")
     with pytest.raises(ModarmError, match="unknown TrainConfig fields"):
         preset("tiny", rounds=2)
-    with pytest.raises(ModarmError, match="rounds must be an integer"):
+    with pytest.raises(ModarmError, match="num_rounds: must be an integer >= 1, got 0"):
         preset("tiny", num_rounds=0)
     with pytest.raises(ModarmError, match="preset 'tiny'"):
         preset("tiny", algo="rainbow")
