@@ -63,7 +63,7 @@ def test_cli_task_file(tmp_path, capsys):
         (["--tasks", "/nonexistent/tasks.json"], "/nonexistent/tasks.json: cannot read"),
         (["--obstacles", "/nonexistent/grid.json"], "obstacles: /nonexistent/grid.json"),
         (["--payload", "-1"], "--payload: a payload must be 0..100 kg, got -1.0"),
-        (["--payload", "nan"], "--payload: a payload must be 0..100 kg, got nan"),
+        (["--payload", "nan"], "--payload: NaN or infinite value in nan"),
     ],
 )
 @pytest.mark.bad_input
