@@ -43,13 +43,13 @@ def lanes_self_free(
     C, B = q_lanes.shape[:2]
     slot = chain.sphere_slot
     Fr = lanes_frames(P, q_lanes) if Fr is None else Fr
-    x, y, z = lanes_points(chain.sphere_pos, slot, Fr)  # [P, C, B]
-    zero = jnp.zeros((1, B if slot.ndim == 2 else 1, q_lanes.shape[-1]), x.dtype)
+    zero = jnp.zeros((1, B if slot.ndim == 2 else 1, q_lanes.shape[-1]), Fr.dtype)
     x0, y0, z0 = lanes_points(chain.sphere_pos, slot, lanes_frames(P, zero))  # zero pose
     r = lanes_last(chain.sphere_radius, 1)  # [P, 1, B|1]
     rad = r + 0.5 * margin
     if chain.sphere_pairs is not None:
-        return ~_listed_hits(chain.sphere_pairs, (x, y, z), (x0, y0, z0), rad)
+        return ~_listed_hits_tiled(chain, Fr, (x0, y0, z0), rad)
+    x, y, z = lanes_points(chain.sphere_pos, slot, Fr)  # [P, C, B]
     mod = lanes_last(chain.sphere_module, 1)
     slot = lanes_last(slot, 1)
     n = x.shape[0]
@@ -69,6 +69,22 @@ def lanes_self_free(
 
 
 _PAIR_CHUNK = 512  # listed pairs tested per loop step
+_LANE_TILE = 512  # lanes per pass over the pair list: their sphere centres stay in cache
+
+
+def _listed_hits_tiled(chain: Chain, Fr: jax.Array, at_zero: tuple, rad: jax.Array):
+    """_listed_hits over tiles of _LANE_TILE lanes (a lax.map over the tiles, each computing
+    its sphere centres from its frames): one pass over all lanes reads every listed pair's
+    centres from memory, ~1.4x slower on CPU."""
+    C, B = Fr.shape[2:]
+    tile = _LANE_TILE if B % _LANE_TILE == 0 else B
+    tiles = jnp.moveaxis(Fr.reshape(*Fr.shape[:3], B // tile, tile), 3, 0)  # [n, S+1, 12, C, t]
+
+    def one(Fr_tile):
+        at_q = lanes_points(chain.sphere_pos, chain.sphere_slot, Fr_tile)
+        return _listed_hits(chain.sphere_pairs, at_q, at_zero, rad)
+
+    return jnp.moveaxis(jax.lax.map(one, tiles), 0, 1).reshape(C, B)
 
 
 def _listed_hits(pairs: jax.Array, at_q: tuple, at_zero: tuple, rad: jax.Array) -> jax.Array:

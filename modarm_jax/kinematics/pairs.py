@@ -15,6 +15,9 @@ A pair is left out when the bound exceeds r_a + r_b + margin + PRUNE_SLACK."""
 
 from __future__ import annotations
 
+import collections
+import hashlib
+
 import numpy as np
 
 from modarm_jax.kinematics.chain import Chain
@@ -42,10 +45,36 @@ def with_self_pairs(chain: Chain, margin: float = 0.0) -> Chain:
     pair_rule picks and that can come closer than r_a + r_b + margin [m] (module docstring),
     padded with (0, 0) to the first of PAIR_BUCKETS that holds them. Unchanged but for
     sphere_pairs None (the solver tests every pair) when they are more."""
+    if np.ndim(chain.sphere_radius) != 1:
+        raise ValueError(f"with_self_pairs takes one chain, got {np.shape(chain.sphere_radius)}")
+    key = _chain_digest(chain, margin)
+    if key not in _PAIRS:
+        _PAIRS[key] = _listed_pairs(chain, margin)
+        if len(_PAIRS) > _PAIRS_MAX:
+            _PAIRS.popitem(last=False)
+    _PAIRS.move_to_end(key)
+    return chain.replace(sphere_pairs=_PAIRS[key])
+
+
+_PAIRS: collections.OrderedDict = collections.OrderedDict()  # LRU: chain digest -> pair list
+_PAIRS_MAX = 256
+
+
+def _chain_digest(chain: Chain, margin: float) -> str:
+    """A digest of what the pair list depends on (listing costs ~5 ms, hashing ~20 us)."""
+    h = hashlib.sha1(repr((float(margin), PAIR_BUCKETS)).encode())
+    for name in ("rot", "pos", "active", "sphere_pos", "sphere_radius", "sphere_slot"):
+        a = np.ascontiguousarray(getattr(chain, name))
+        h.update(f"{name}{a.dtype}{a.shape}".encode())
+        h.update(a.tobytes())
+    h.update(np.ascontiguousarray(chain.sphere_module).tobytes())
+    return h.hexdigest()
+
+
+def _listed_pairs(chain: Chain, margin: float) -> np.ndarray | None:
+    """with_self_pairs's list [K, 2] (None: more pairs than the largest bucket)."""
     rad = np.asarray(chain.sphere_radius, np.float64)
     mod, slot = np.asarray(chain.sphere_module), np.asarray(chain.sphere_slot)
-    if rad.ndim != 1:
-        raise ValueError(f"with_self_pairs takes one chain, got sphere arrays {rad.shape}")
     a, b = np.triu_indices(rad.shape[0], 1)
     keep = pair_rule(mod[a], mod[b], slot[a], slot[b], rad[a], rad[b])
     a, b = a[keep], b[keep]
@@ -55,10 +84,11 @@ def with_self_pairs(chain: Chain, margin: float = 0.0) -> Chain:
     a, b = a[near], b[near]
     K = next((k for k in PAIR_BUCKETS if k >= a.size), None)
     if K is None:
-        return chain.replace(sphere_pairs=None)
+        return None
     pairs = np.zeros((K, 2), np.int32)
     pairs[: a.size, 0], pairs[: a.size, 1] = a, b
-    return chain.replace(sphere_pairs=pairs)
+    pairs.setflags(write=False)  # shared by the chains of every call with this digest
+    return pairs
 
 
 def _distance_bound(chain: Chain, a: np.ndarray, b: np.ndarray) -> np.ndarray:
