@@ -196,9 +196,14 @@ def fold_in(key, data: int):
     return call("random_fold_in", jax.random.fold_in, (key, np.uint32(data)))
 
 
+# seeds users give: a key holds 32 bits of seed (JAX without x64), so a larger or negative
+# seed would give the key of another seed in this range
+SEED_MAX = 2**32 - 1
+
+
 def as_key(key, field: str = "key"):
     """A PRNG key from what the public functions accept: None (seed 0), an int seed (not a
-    bool, |seed| < 2^63), a typed key (jax.random.key) or a raw key (jax.random.PRNGKey: uint32
+    bool, 0..SEED_MAX), a typed key (jax.random.key) or a raw key (jax.random.PRNGKey: uint32
     [2]); anything else is a ModarmError naming `field` and the value, before any jit."""
     import numpy as np
 
@@ -207,8 +212,8 @@ def as_key(key, field: str = "key"):
     if key is None:
         return prng_key(0)
     if isinstance(key, int | np.integer) and not isinstance(key, bool | np.bool_):
-        if not -(2**63) <= int(key) < 2**63:
-            raise ModarmError(f"{field}: an int seed must be within 64 bits, got {key}")
+        if not 0 <= int(key) <= SEED_MAX:
+            raise ModarmError(f"{field}: an int seed must be in 0..{SEED_MAX}, got {key}")
         return prng_key(int(key))
     dtype, shape = getattr(key, "dtype", None), getattr(key, "shape", None)
     if dtype is not None:

@@ -38,6 +38,15 @@ CASES = {
     "evaluate key float": (lambda lib: M.evaluate(lib, KNOWN, _tasks(), key=1.5), "key: "),
     "evaluate key bool": (lambda lib: M.evaluate(lib, KNOWN, _tasks(), key=True), "key: "),
     "evaluate key 65 bits": (lambda lib: M.evaluate(lib, KNOWN, _tasks(), key=2**64), "key: "),
+    # a key holds 32 bits of seed: 2**32 and -1 would repeat the keys of seeds 0 and 2**32 - 1
+    "evaluate seed 2**32": (
+        lambda lib: M.evaluate(lib, KNOWN, _tasks(), key=2**32),
+        "key: an int seed must be in 0..4294967295, got 4294967296",
+    ),
+    "evaluate seed -1": (
+        lambda lib: M.evaluate(lib, KNOWN, _tasks(), key=-1),
+        "key: an int seed must be in 0..4294967295, got -1",
+    ),
     "evaluate tasks None": (lambda lib: M.evaluate(lib, KNOWN, None), "tasks: expected Tasks"),
     "evaluate design None": (lambda lib: M.evaluate(lib, [None], _tasks()), "design"),
     "evaluate design entry": (

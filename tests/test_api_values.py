@@ -315,8 +315,11 @@ def _train_cases(tmp):
             _train(tmp, checkpoint_every_s=-1.0),
             "checkpoint_every_s: must be a finite number >= 0.0, got -1.0",
         ),
-        "train seed 70 bits": (_train(tmp, seed=2**70), "seed: must be an integer in 0..9223"),
-        "train seed negative": (_train(tmp, seed=-1), "seed: must be an integer in 0..9223"),
+        "train seed 70 bits": (
+            _train(tmp, seed=2**70),
+            "seed: must be an integer in 0..4294967295",
+        ),
+        "train seed negative": (_train(tmp, seed=-1), "seed: must be an integer in 0..4294967295"),
         "train tasks text": (_train(tmp, tasks="x"), "tasks: expected Tasks, got str 'x'"),
         "train library int": (lambda lib: train_design(tmp, 5), "library: expected Library"),
         "train out None": (lambda lib: train_design(None), "train: --out: expected a file or"),

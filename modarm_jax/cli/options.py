@@ -7,6 +7,7 @@ import argparse
 import dataclasses
 from collections.abc import Sequence
 
+from modarm_jax import program_cache
 from modarm_jax.host import check_int
 
 __all__: list[str] = []  # used by the command modules only
@@ -40,13 +41,13 @@ def add_constraint_options(parser: argparse.ArgumentParser) -> None:
                         "check (default: each task's payload field, else 0)")  # fmt: skip
 
 
-SEED_RANGE = (-(2**63), 2**63 - 1)  # what a PRNG key's seed may be (64 bits)
+SEED_RANGE = (0, program_cache.SEED_MAX)  # what a PRNG key's seed may be
 
 
-def seed_from_args(args: argparse.Namespace, lo: int = SEED_RANGE[0]) -> int | None:
-    """--seed checked to fit a PRNG key's 64 bits (from `lo`; a ModarmError naming the
-    option), or None when not given."""
-    return None if args.seed is None else check_int("--seed", args.seed, lo, SEED_RANGE[1])
+def seed_from_args(args: argparse.Namespace) -> int | None:
+    """--seed checked to be in SEED_RANGE (a ModarmError naming the option), or None when not
+    given."""
+    return None if args.seed is None else check_int("--seed", args.seed, *SEED_RANGE)
 
 
 def constraints_from_args(args: argparse.Namespace) -> str:

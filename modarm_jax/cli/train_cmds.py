@@ -58,7 +58,7 @@ def cmd_train(args) -> int:
 
     if args.rounds is not None and args.rounds < 1:
         raise ModarmError(f"train: --rounds must be >= 1, got {args.rounds}")
-    seed_from_args(args, lo=0)
+    seed_from_args(args)
     check_number("--checkpoint-every", args.checkpoint_every, 0.0)
     algos = ALGOS if args.algo == "all" else (args.algo,)
     overrides = {} if args.rounds is None else {"num_rounds": args.rounds}

@@ -22,6 +22,7 @@ import jax
 import numpy as np
 from flax import serialization
 
+from modarm_jax import program_cache
 from modarm_jax.errors import ConfigError, ModarmError, TaskError
 from modarm_jax.host import (
     atomic_write,
@@ -134,7 +135,7 @@ def _check_args(config, hparams, seed, checkpoint_every_s, tasks) -> None:
     if hparams is not None:
         check_hparams(hparams)
     if seed is not None:
-        check_int("seed", seed, 0, 2**63 - 1)
+        check_int("seed", seed, 0, program_cache.SEED_MAX)
     check_number("checkpoint_every_s", checkpoint_every_s, 0.0)
     if tasks is not None:
         check_instance("tasks", tasks, Tasks, TaskError)

@@ -49,7 +49,7 @@ def _argv(cmd: str, tmp) -> list[str]:
 
 # (command, extra options, text of the one-line message: the option and the value)
 CASES = [
-    ("check", ["--seed", BIG], f"--seed: must be an integer in -9223372036854775808..9223372036854775807, got {BIG}"),
+    ("check", ["--seed", BIG], f"--seed: must be an integer in 0..4294967295, got {BIG}"),
     ("check", ["--payload", "inf"], "--payload: NaN or infinite value in inf"),
     ("check", ["--restarts", "-1"], "--restarts: must be an integer >= 1, got -1"),
     ("search", ["--seed", BIG], "--seed: must be an integer in"),
@@ -64,8 +64,8 @@ CASES = [
     ("evaluate", ["--out", "README.md"], "--out README.md: cannot create the folder"),
     ("evaluate", ["--targets", BIG], "targets: a workspace map of"),
     ("evaluate", ["--devices", "99"], "devices: 99 requested"),
-    ("train", ["--seed", "-1"], "--seed: must be an integer in 0..9223372036854775807, got -1"),
-    ("train", ["--seed", BIG], f"--seed: must be an integer in 0..9223372036854775807, got {BIG}"),
+    ("train", ["--seed", "-1"], "--seed: must be an integer in 0..4294967295, got -1"),
+    ("train", ["--seed", BIG], f"--seed: must be an integer in 0..4294967295, got {BIG}"),
     ("train", ["--checkpoint-every", "nan"], "--checkpoint-every: must be a finite number >= 0.0, got nan"),
     ("train", ["--checkpoint-every", "-1"], "--checkpoint-every: must be a finite number >= 0.0, got -1.0"),
     ("train", ["--out", "README.md"], "train: --out README.md: cannot create the folder"),
