@@ -149,6 +149,10 @@ CASES = {
         "search: ga.shaping_scale: must be a finite number > 0.0",
     ),
     "search ik_config text": (_search(ik_config="x"), "search: ik_config: expected IKConfig"),
+    "search restarts beyond memory": (
+        _search(ik_config=M.IKConfig(restarts=10**6)),
+        "search: ik_config.restarts: 8,192 targets x 1,000,000 starts per solver call needs",
+    ),
     "search final_config None": (
         _search(final_config=None),
         "search: final_config: expected IKConfig, got NoneType",
@@ -163,6 +167,10 @@ CASES = {
     "map devices text": (_map(devices="x"), "devices: expected JAX devices"),
     "map devices int list": (_map(devices=[0]), "devices: expected JAX devices"),
     "map restarts 0": (_map(ik_config=M.IKConfig(restarts=0)), "ik_config.restarts"),
+    "map restarts beyond memory": (
+        _map(ik_config=M.IKConfig(restarts=10**7)),
+        "ik_config.restarts: 4,096 targets x 10,000,000 starts per solver call needs",
+    ),
     "map stage2 -1": (
         _map(ik_config=M.IKConfig(stage2_restarts=-1)),
         "ik_config.stage2_restarts: must be an integer >= 0, got -1",

@@ -18,6 +18,8 @@ from modarm_jax.cli.options import (
 from modarm_jax.errors import WorkspaceError
 from modarm_jax.host import check_int, make_output_dir
 
+MAX_HEIGHTS, MAX_BINS = 64, 1000
+
 
 def _check_args(args: argparse.Namespace):
     """Validate every argument before any work: (direction, region, eps_p, eps_n)."""
@@ -26,8 +28,9 @@ def _check_args(args: argparse.Namespace):
     if args.targets is not None:
         check_int("--targets", args.targets, 1, error=WorkspaceError)
     check_int("--chunk", args.chunk, 1, error=WorkspaceError)
-    check_int("--heights", args.heights, 1, error=WorkspaceError)
-    check_int("--bins", args.bins, 1, error=WorkspaceError)
+    # the pictures: one slice per height, bins x bins cells each (a picture stays readable)
+    check_int("--heights", args.heights, 1, MAX_HEIGHTS, error=WorkspaceError)
+    check_int("--bins", args.bins, 1, MAX_BINS, error=WorkspaceError)
     if args.devices is not None:
         check_int("--devices", args.devices, 1, error=WorkspaceError)
     direction = parse_direction(args.direction, "--direction") if args.direction else None

@@ -37,7 +37,7 @@ from modarm_jax.ik import IKConfig, with_constraints
 from modarm_jax.library import Library, load_library
 from modarm_jax.objective import NMAX, W_J, W_M
 from modarm_jax.reach import Evaluation, evaluate
-from modarm_jax.reach.evaluation import check_config, check_weights
+from modarm_jax.reach.evaluation import check_config, check_solver_memory, check_weights
 from modarm_jax.tasks import Tasks, load_tasks, pad_boxes, task_bucket
 
 __all__ = ["METHODS", "DEFAULT_BUDGET", "SEARCH_IK", "FINAL_IK", "BATCH_SIZES", "search"]
@@ -109,6 +109,9 @@ def search(
         tasks, library, method, budget, top_k, max_modules, batch_sizes, q_fn, checkpoint,
         beam_width, refine, train_preset, notes,
     )  # fmt: skip
+    # the scorer solves a design batch on every (padded) task at once
+    lanes = max(a.batch_sizes) * task_bucket(len(a.tasks))
+    check_solver_memory("search: ik_config", lanes, ik_config)
     seed, (k_search, k_final, k_diag), rng = _keys(key)
     qs = resolve_q_fn(method, q_fn, checkpoint, train_preset, a.tasks, a.library, seed, progress)
     t0 += qs.train_time  # wall_time counts the search alone

@@ -96,6 +96,8 @@ def _stack_np(chains: list[Chain]) -> Chain:
 
 
 BYTES_PER_LANE = 512  # host memory of one (design, task) answer and its inputs [bytes]
+# memory of one start of one target inside the solver [bytes] (measured: ~2.3 KB on 8 slots)
+SOLVER_LANE_BYTES = 4096
 MIN_LANES = 256  # smallest lane batch: a check of a few designs on up to 64 tasks, one program
 
 
@@ -171,6 +173,7 @@ def evaluate(
     if not isinstance(fixed_shapes, bool):
         raise ModarmError(f"fixed_shapes: expected True or False, got {fixed_shapes!r}")
     cfg = with_constraints(check_config(ik_config or DEFAULT_IK), constraints)
+    check_solver_memory("ik_config", _bucket(n, chunk), cfg)
     prm = check_params(ik_params or IKParams())
     if chains is None:
         chains = _design_chains(ds, num_slots, fixed_shapes)
@@ -354,6 +357,16 @@ def check_config(config, field: str = "ik_config", error: type[ModarmError] = Mo
         if not isinstance(getattr(config, name), bool):
             raise error(f"{field}.{name}: expected True or False, got {getattr(config, name)!r}")
     return config
+
+
+def check_solver_memory(
+    field: str, lanes: int, config: IKConfig, error: type[ModarmError] = ModarmError
+) -> None:
+    """Refuse (`error` naming the field's restarts) a solver call of `lanes` targets whose
+    starts (config.restarts, or stage2_restarts if more) would not fit the free memory."""
+    starts = max(config.restarts, config.stage2_restarts)
+    check_memory(f"{field}.restarts", lanes * starts * SOLVER_LANE_BYTES,
+                 f"{lanes:,} targets x {starts:,} starts per solver call", error)  # fmt: skip
 
 
 def check_params(params, field: str = "ik_params", error: type[ModarmError] = ModarmError):

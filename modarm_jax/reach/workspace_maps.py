@@ -28,7 +28,12 @@ from modarm_jax.ik import IKConfig, IKParams, IKResult, stage2_improves
 from modarm_jax.kinematics import NUM_SLOTS, Chain, trim_spheres, with_self_pairs
 from modarm_jax.library import Design, Library, as_design
 from modarm_jax.reach import sharding
-from modarm_jax.reach.evaluation import cached_chain, check_config, check_params
+from modarm_jax.reach.evaluation import (
+    cached_chain,
+    check_config,
+    check_params,
+    check_solver_memory,
+)
 from modarm_jax.reach.sharding import DEFAULT_CHUNK, Placement, Stage
 from modarm_jax.reach.targets import (
     WorkspaceError,
@@ -104,6 +109,7 @@ def _check_settings(library, design, targets, key, obstacles, chunk, devices, re
         region = np.stack([TASK_SPACE_LO, TASK_SPACE_HI])
     extra = obstacle_boxes(obstacles)
     cfg = check_config(ik_config or WORKSPACE_IK, error=WorkspaceError)
+    check_solver_memory("ik_config", chunk, cfg, WorkspaceError)
     check_params(ik_params or IKParams(), error=WorkspaceError)
     two_stage = two_stage and cfg.has_stage2
     d = as_design(library, design)
