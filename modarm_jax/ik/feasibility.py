@@ -37,9 +37,10 @@ def lanes_self_free(
     chain: Chain, P: jax.Array, q_lanes: jax.Array, margin, Fr: jax.Array | None = None
 ) -> jax.Array:
     """[C, B] flags: no checked pair of spheres (see the module docstring) closer than
-    r_a + r_b + margin [m]. A shared chain with a pair list (kinematics.with_self_pairs) tests
-    its pairs, _PAIR_CHUNK at a time; otherwise all pairs (a, a + s mod P) for s = 1 .. P/2,
-    one shift per loop step. Either way the program stays small whatever P."""
+    r_a + r_b + margin [m]. A chain with a pair list (kinematics.with_self_pairs; shared [K, 2]
+    or one per target [B, K, 2]) tests its pairs, _PAIR_CHUNK at a time; otherwise all pairs
+    (a, a + s mod P) for s = 1 .. P/2, one shift per loop step. Either way the program stays
+    small whatever P."""
     C, B = q_lanes.shape[:2]
     slot = chain.sphere_slot
     Fr = lanes_frames(P, q_lanes) if Fr is None else Fr
@@ -47,9 +48,11 @@ def lanes_self_free(
     x0, y0, z0 = lanes_points(chain.sphere_pos, slot, lanes_frames(P, zero))  # zero pose
     r = lanes_last(chain.sphere_radius, 1)  # [P, 1, B|1]
     rad = r + 0.5 * margin
-    if chain.sphere_pairs is not None:
+    if chain.sphere_pairs is not None and slot.ndim == 1:
         return ~_listed_hits_tiled(chain, Fr, (x0, y0, z0), rad)
     x, y, z = lanes_points(chain.sphere_pos, slot, Fr)  # [P, C, B]
+    if chain.sphere_pairs is not None:
+        return ~_lane_listed_hits(chain.sphere_pairs, (x, y, z), rad)
     mod = lanes_last(chain.sphere_module, 1)
     slot = lanes_last(slot, 1)
     n = x.shape[0]
@@ -106,6 +109,33 @@ def _listed_hits(pairs: jax.Array, at_q: tuple, at_zero: tuple, rad: jax.Array) 
         return hit | jnp.any(live & (d2 < reach2), axis=0)
 
     return jax.lax.fori_loop(0, pairs.shape[0] // chunk, block, jnp.zeros((C, B), bool))
+
+
+def _lane_listed_hits(pairs: jax.Array, at_q: tuple, rad: jax.Array) -> jax.Array:
+    """[C, B]: any listed pair of one pair list per target (pairs [B, K, 2], the pairs first,
+    (0, 0) pads; the zero-pose rule applied on the host: with_self_pairs) closer than their
+    radii rad [P, 1, B] at the centres at_q (three [P, C, B]). Each lane's spheres are made
+    contiguous ([B, C, P]) for its gathers, and the loop stops after the longest list's last
+    chunk (a multi-design check pads its lists to one length)."""
+    C, B = at_q[0].shape[1:]
+    chunk = min(_PAIR_CHUNK, pairs.shape[1])
+    pairs = jnp.asarray(pairs, jnp.int32)
+    xyz = tuple(jnp.transpose(f, (2, 1, 0)) for f in at_q)  # [B, C, P]
+    r = jnp.transpose(rad, (2, 1, 0))  # [B, 1, P]
+    used = jnp.max(jnp.sum(pairs[..., 0] != pairs[..., 1], axis=1))
+
+    def block(i, hit):
+        ab = jax.lax.dynamic_slice_in_dim(pairs, i * chunk, chunk, 1)  # [B, chunk, 2]
+        a, b = ab[:, None, :, 0], ab[:, None, :, 1]  # [B, 1, chunk]
+
+        def at(f, idx):  # f [B, c, P] at each lane's own sphere indices
+            return jnp.take_along_axis(f, jnp.broadcast_to(idx, (B, f.shape[1], chunk)), axis=2)
+
+        reach2 = jnp.where(a != b, (at(r, a) + at(r, b)) ** 2, -1.0)  # [B, 1, chunk]
+        d2 = sum((at(f, a) - at(f, b)) ** 2 for f in xyz)  # [B, C, chunk]
+        return hit | jnp.any(d2 < reach2, axis=2).T
+
+    return jax.lax.fori_loop(0, -(-used // chunk), block, jnp.zeros((C, B), bool))
 
 
 def lanes_holding_torques(

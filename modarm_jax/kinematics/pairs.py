@@ -11,7 +11,9 @@ two spheres is bounded below through the joints between their frames (kinematics
   bounded joint by joint, exactly for the nearest joint, by the triangle inequality beyond),
   and that origin sweeps a circle about the first joint: the distance of a to that swept shell;
   and the same from b's side; the larger bound holds.
-A pair is left out when the bound exceeds r_a + r_b + margin + PRUNE_SLACK."""
+A pair is left out when the bound exceeds r_a + r_b + margin + PRUNE_SLACK, and when the two
+overlap in the zero pose by more than PRUNE_SLACK (they touch by construction: the solver's
+zero-pose rule, ik.feasibility)."""
 
 from __future__ import annotations
 
@@ -30,7 +32,8 @@ __all__ = ["PAIR_BUCKETS", "PRUNE_SLACK", "pair_rule", "with_self_pairs"]
 # blocks in use (a data-dependent trip count) measured 2x slower: it keeps XLA from fusing the
 # sphere centres into the pair tests
 PAIR_BUCKETS = (1024, 4096, 32768)
-PRUNE_SLACK = 1e-4  # [m]: a pair is left out only when provably this much farther apart
+PRUNE_SLACK = 1e-4  # [m]: a pair is left out only when provably this much farther apart (or
+# overlapping this much at q = 0)
 
 
 def pair_rule(mod_a, mod_b, slot_a, slot_b, rad_a, rad_b):
@@ -80,8 +83,11 @@ def _listed_pairs(chain: Chain, margin: float) -> np.ndarray | None:
     a, b = a[keep], b[keep]
     swap = slot[a] > slot[b]  # a on the frame nearer the base
     a, b = np.where(swap, b, a), np.where(swap, a, b)
-    near = _distance_bound(chain, a, b) <= rad[a] + rad[b] + float(margin) + PRUNE_SLACK
-    a, b = a[near], b[near]
+    reach = rad[a] + rad[b] + float(margin)
+    x0 = _zero_pose(chain)[0]
+    apart0 = np.linalg.norm(x0[a] - x0[b], axis=-1) >= reach - PRUNE_SLACK  # the zero-pose rule
+    near = _distance_bound(chain, a, b) <= reach + PRUNE_SLACK
+    a, b = a[near & apart0], b[near & apart0]
     K = next((k for k in PAIR_BUCKETS if k >= a.size), None)
     if K is None:
         return None

@@ -34,7 +34,14 @@ from modarm_jax.ik import (
     solve_on_host,
     with_constraints,
 )
-from modarm_jax.kinematics import NUM_SLOTS, SMALL_SLOTS, Chain, trim_spheres, with_self_pairs
+from modarm_jax.kinematics import (
+    NUM_SLOTS,
+    PAIR_BUCKETS,
+    SMALL_SLOTS,
+    Chain,
+    trim_spheres,
+    with_self_pairs,
+)
 from modarm_jax.library import Design, Library, as_designs
 from modarm_jax.objective import REACH_REWARD, W_J, W_M, design_cost
 from modarm_jax.reach.chain_store import stored_chain
@@ -186,8 +193,10 @@ def evaluate(
     eps_p = np.asarray(tasks.eps_p, dtype=np.float64)
     eps_n = np.asarray(tasks.eps_n, dtype=np.float64)
     prm = prm.replace(eps_p=float(eps_p.min()), eps_n=float(eps_n.min()))
-    pairs = cfg.self_collision and len(ds) == 1 and not fixed_shapes
-    lanes = _solve_lanes(_stack_np(chains), len(ds), tasks, key, cfg, prm, chunk, pairs)
+    stacked = _stack_np(chains)
+    if cfg.self_collision:
+        stacked = _with_pair_lists(stacked, chains, float(prm.self_margin), fixed_shapes)
+    lanes = _solve_lanes(stacked, len(ds), tasks, key, cfg, prm, chunk)
     return _evaluation(ds, tasks, lanes, eps_p, eps_n, w_j, w_m, cfg)
 
 
@@ -210,6 +219,26 @@ def _design_chains(ds: list[Design], num_slots: int | None, fixed_shapes: bool) 
     return chains
 
 
+# pair-list length of a multi-design evaluate (and of fixed shapes): one program whatever the
+# designs; a design with more listed pairs sends the call to the all-pairs check
+MULTI_PAIRS = PAIR_BUCKETS[1]
+
+
+def _with_pair_lists(stacked: Chain, chains: list[Chain], margin: float, fixed: bool) -> Chain:
+    """stacked with each design's self-collision pair list (kinematics.with_self_pairs, kept
+    per chain): one design, the shortest of PAIR_BUCKETS; several designs (or fixed_shapes),
+    MULTI_PAIRS each, or none (all pairs) when a design has more."""
+    lists = [with_self_pairs(c, margin).sphere_pairs for c in chains]
+    if len(chains) == 1 and not fixed:
+        return stacked.replace(sphere_pairs=None if lists[0] is None else lists[0][None])
+    if any(p is None or p.shape[0] > MULTI_PAIRS for p in lists):
+        return stacked
+    out = np.zeros((len(chains), MULTI_PAIRS, 2), np.int32)
+    for d, p in enumerate(lists):
+        out[d, : p.shape[0]] = p
+    return stacked.replace(sphere_pairs=out)
+
+
 def _solve_lanes(
     stacked: Chain,
     D: int,
@@ -218,12 +247,10 @@ def _solve_lanes(
     cfg: IKConfig,
     prm: IKParams,
     chunk: int,
-    list_pairs: bool = False,
 ) -> dict[str, np.ndarray]:
     """`solve` on every lane (design d, task t), d-major, in chunks of at most `chunk` lanes
     padded to a bucket size (chunk c uses fold_in(k1, c)), then ik.solve_failures on every
-    lane that failed (key k2; k1, k2 = split(key)). list_pairs (one design): its chain's
-    self-collision pairs listed on the host (kinematics.with_self_pairs). Returns [D*T] arrays
+    lane that failed (key k2; k1, k2 = split(key)). Returns [D*T] arrays
     within_limits, collision_free, pos_err, dir_err and q [D*T, S]."""
     T = len(tasks)
     t_pos = np.asarray(tasks.position)
@@ -236,8 +263,6 @@ def _solve_lanes(
     n = D * T
 
     shared = tree_take(stacked, 0) if D == 1 else None
-    if list_pairs and shared is not None:
-        shared = with_self_pairs(shared, float(prm.self_margin))
 
     def inputs(lanes):
         d_idx, t_idx = lanes_d[lanes], lanes_t[lanes]

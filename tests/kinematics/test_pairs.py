@@ -66,7 +66,12 @@ def test_left_out_pairs_never_come_within_reach(chains):
         q = rng.uniform(-np.pi, np.pi, (2048, SLOTS)) * np.asarray(c.active)
         x = np.asarray(_centres(as_f32_chain(c), jnp.asarray(q, jnp.float32)))
         gap = np.sqrt(np.sum((x[:, a] - x[:, b]) ** 2, axis=-1)).min(axis=0) - reach
-        assert np.all(gap[out] > 0.0), "a left-out pair touched"
+        # pairs that overlap at q = 0 touch by construction: left out by the zero-pose rule
+        x0 = np.asarray(_centres(as_f32_chain(c), jnp.zeros((1, SLOTS), jnp.float32)))[0]
+        gap0 = np.sqrt(np.sum((x0[a] - x0[b]) ** 2, axis=-1)) - reach
+        touching = gap0 < -1e-3
+        assert np.all(out[touching]), "a pair overlapping at q = 0 was listed"
+        assert np.all(gap[out & ~touching & (gap0 > 1e-3)] > 0.0), "a left-out pair touched"
         left_out += int(out.sum())
         listed += len(kept)
     assert left_out > listed  # the bound leaves out most pairs: the list is worth having
@@ -112,3 +117,24 @@ def test_lane_tiles_flag_what_one_pass_flags(chains, monkeypatch):
     tiled = jax.jit(lambda c, q: lanes_self_free(c, pack_chain(c), q, 0.0))
     np.testing.assert_array_equal(np.asarray(tiled(c, q)), one_pass)
     assert 0 < (~one_pass).sum() < one_pass.size  # both kinds of pose are in the comparison
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.03])
+def test_per_target_lists_flag_what_all_pairs_flag(chains, margin):
+    """One chain and pair list per target (a multi-design evaluate): the lanes cycle through
+    the designs, and the listed check equals the all-pairs check lane by lane."""
+    from modarm_jax.host import tree_take
+    from modarm_jax.reach.evaluation import MULTI_PAIRS, _stack_np, _with_pair_lists
+
+    cs = [as_f32_chain(c) for c in chains]
+    stacked = _with_pair_lists(_stack_np(cs), cs, margin, fixed=False)
+    assert stacked.sphere_pairs.shape == (len(cs), MULTI_PAIRS, 2)
+    lanes = np.arange(256) % len(cs)
+    listed = tree_take(stacked, lanes)
+    every = listed.replace(sphere_pairs=None)
+    rng = np.random.default_rng(4)
+    active = np.asarray(listed.active)  # [B, S]
+    q = jnp.asarray(rng.uniform(-np.pi, np.pi, (2, 256, SLOTS)) * active, jnp.float32)
+    free = np.asarray(_self_free(listed, q, margin))
+    np.testing.assert_array_equal(free, np.asarray(_self_free(every, q, margin)))
+    assert 0 < (~free).sum() < free.size
