@@ -15,7 +15,15 @@ import modarm_jax as M
 from modarm_jax import program_cache
 from modarm_jax.design_search import GAConfig, count_designs
 from modarm_jax.reach import workspace_map
-from modarm_jax.rl import HParams, TrainConfig, make_train, preset, run_training, train_design
+from modarm_jax.rl import (
+    EnvParams,
+    HParams,
+    TrainConfig,
+    make_train,
+    preset,
+    run_training,
+    train_design,
+)
 from modarm_jax.tasks import check_payloads, make_tasks, sample_tasks
 
 NAN, INF = math.nan, math.inf
@@ -292,6 +300,14 @@ CASES = {
         "hparams.gamma: must be a number in [0.0, 1.0], got 1.5",
     ),
     "run_training key": (lambda lib: run_training(TrainConfig(), HParams(), "k"), "key: "),
+    "run_training env p_o": (
+        lambda lib: run_training(TrainConfig(), HParams(env=EnvParams(p_o=5.0)), 0),
+        "hparams.env.p_o: must be a number in [0.0, 1.0], got 5.0",
+    ),
+    "run_training env eps_p": (
+        lambda lib: run_training(TrainConfig(), HParams(env=EnvParams(eps_p=0.0)), 0),
+        "hparams.env.eps_p: must be a number > 0.0, got 0.0",
+    ),
 }
 
 

@@ -126,16 +126,20 @@ class HParams:
 HPARAM_RANGES = {"learning_rate": (0.0, None), "gamma": (0.0, 1.0), "alpha": (0.0, None),
                  "beta": (0.0, 1.0), "eps_start": (0.0, 1.0), "eps_end": (0.0, 1.0),
                  "eps_decay": (0.0, None), "priority_eps": (0.0, None)}  # fmt: skip
-_OPEN = ("learning_rate", "priority_eps")
+# the range of each EnvParams number (the rewards: any finite number); tolerances are > 0
+ENV_RANGES = {"eps_p": (0.0, None), "eps_n": (0.0, 2.0), "w_j": (0.0, None), "w_m": (0.0, None),
+              "p_o": (0.0, 1.0), "fail_cost": (0.0, None), "reach_reward": (None, None),
+              "fail_reward": (None, None)}  # fmt: skip
+_OPEN = ("learning_rate", "priority_eps", "eps_p", "eps_n")
 
 
 def check_hparam(
     name: str, value, field: str | None = None, error: type[ModarmError] = ConfigError
 ) -> np.ndarray:
-    """One HParams number (or an array of them, for vmapped sweeps) checked against
-    HPARAM_RANGES: finite, in range (`error` naming `field`, default the name, and the
-    value)."""
-    lo, hi = HPARAM_RANGES[name]
+    """One HParams or EnvParams number (or an array of them, for vmapped sweeps) checked
+    against HPARAM_RANGES / ENV_RANGES: finite, in range (`error` naming `field`, default the
+    name, and the value)."""
+    lo, hi = HPARAM_RANGES[name] if name in HPARAM_RANGES else ENV_RANGES[name]
     return check_numbers(field or name, value, lo, hi, error, lo_open=name in _OPEN)
 
 
@@ -144,6 +148,8 @@ def check_hparams(hp) -> HParams:
     check_instance("hparams", hp, HParams, ConfigError)
     for name in HPARAM_RANGES:
         check_hparam(name, getattr(hp, name), f"hparams.{name}")
+    for name in ENV_RANGES:
+        check_hparam(name, getattr(hp.env, name), f"hparams.env.{name}")
     return hp
 
 

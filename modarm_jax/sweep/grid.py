@@ -14,7 +14,7 @@ from typing import Any
 from modarm_jax.errors import ModarmError
 from modarm_jax.host import as_path, check_number, read_input_text
 from modarm_jax.rl import PRESETS, EnvParams, HParams, TrainConfig, hparams_for_tasks
-from modarm_jax.rl.learner import HPARAM_RANGES, check_hparam, check_train_field
+from modarm_jax.rl.learner import ENV_RANGES, HPARAM_RANGES, check_hparam, check_train_field
 from modarm_jax.tasks import load_tasks
 
 __all__ = [
@@ -110,7 +110,7 @@ def _value(file: Path, where: str, name: str, v):
         if name in _CONFIG:
             check_train_field(name, v)  # the TrainConfig rule
             return float(v) if name == "max_grad_norm" else v
-        if name in HPARAM_RANGES:
+        if name in HPARAM_RANGES or name in ENV_RANGES:
             check_hparam(name, v, error=SweepError)
     except ModarmError as e:
         raise bad(str(e).split(": ", 1)[-1]) from None
