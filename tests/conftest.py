@@ -61,3 +61,26 @@ def no_jit(monkeypatch):
 
     monkeypatch.setattr(sharding, "chunk_program", boom)
     monkeypatch.setattr(workspace_maps, "cached_chain", boom)
+
+
+@pytest.fixture
+def no_work(monkeypatch, no_jit):
+    """The call under test must refuse its input before a solver, search or training program
+    runs (the small key programs may run)."""
+    from modarm_jax import program_cache
+    from modarm_jax.reach import evaluation
+    from modarm_jax.rl import learner
+
+    def boom(*a, **k):
+        raise AssertionError("reached the work before the input was checked")
+
+    real_call = program_cache.call
+
+    def call(name, *a, **k):
+        if name in ("reach_batch", "ik_solve", "q_values"):
+            boom()
+        return real_call(name, *a, **k)
+
+    monkeypatch.setattr(program_cache, "call", call)
+    monkeypatch.setattr(evaluation, "solve_on_host", boom)
+    monkeypatch.setattr(learner, "jitted", boom)

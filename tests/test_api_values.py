@@ -12,7 +12,6 @@ import pytest
 from helpers import KNOWN
 
 import modarm_jax as M
-from modarm_jax import program_cache
 from modarm_jax.design_search import GAConfig, count_designs
 from modarm_jax.reach import workspace_map
 from modarm_jax.rl import (
@@ -27,27 +26,6 @@ from modarm_jax.rl import (
 from modarm_jax.tasks import check_payloads, make_tasks, sample_tasks
 
 NAN, INF = math.nan, math.inf
-
-
-@pytest.fixture
-def no_compile(monkeypatch, no_jit):
-    """Every call under test must fail before a solver, search or training program runs."""
-    from modarm_jax.reach import evaluation
-    from modarm_jax.rl import learner
-
-    def boom(*a, **k):
-        raise AssertionError("compiled before the argument was checked")
-
-    real_call = program_cache.call
-
-    def call(name, *a, **k):  # the small key programs may run; the solvers may not
-        if name in ("reach_batch", "ik_solve", "q_values"):
-            boom()
-        return real_call(name, *a, **k)
-
-    monkeypatch.setattr(program_cache, "call", call)
-    monkeypatch.setattr(evaluation, "solve_on_host", boom)
-    monkeypatch.setattr(learner, "jitted", boom)
 
 
 def _tasks():
@@ -355,7 +333,7 @@ TRAIN_CASES = sorted(_train_cases(None))
 
 @pytest.mark.parametrize("case", sorted(CASES))
 @pytest.mark.bad_input
-def test_bad_value_names_argument_and_value(tiny_library, no_compile, case):
+def test_bad_value_names_argument_and_value(tiny_library, no_work, case):
     call, message = CASES[case]
     with pytest.raises(M.ModarmError) as info:
         call(tiny_library)
@@ -364,7 +342,7 @@ def test_bad_value_names_argument_and_value(tiny_library, no_compile, case):
 
 @pytest.mark.parametrize("case", TRAIN_CASES)
 @pytest.mark.bad_input
-def test_bad_training_setting_names_it_before_training(tiny_library, no_compile, tmp_path, case):
+def test_bad_training_setting_names_it_before_training(tiny_library, no_work, tmp_path, case):
     call, message = _train_cases(tmp_path / "run")[case]
     with pytest.raises(M.ModarmError) as info:
         call(tiny_library)

@@ -15,28 +15,6 @@ TASKS = str(ROOT / "experiments/tasks/demo_tasks.json")
 BIG = str(2**70)
 
 
-@pytest.fixture
-def no_work(monkeypatch, no_jit):
-    """The commands must refuse the option before solving, searching or training."""
-    from modarm_jax import program_cache
-    from modarm_jax.reach import evaluation
-    from modarm_jax.rl import learner
-
-    def boom(*a, **k):
-        raise AssertionError("reached the work before the option was checked")
-
-    real_call = program_cache.call
-
-    def call(name, *a, **k):
-        if name in ("reach_batch", "ik_solve", "q_values"):
-            boom()
-        return real_call(name, *a, **k)
-
-    monkeypatch.setattr(program_cache, "call", call)
-    monkeypatch.setattr(evaluation, "solve_on_host", boom)
-    monkeypatch.setattr(learner, "jitted", boom)
-
-
 def _argv(cmd: str, tmp) -> list[str]:
     return {
         "check": ["check", DESIGN, TASKS],
