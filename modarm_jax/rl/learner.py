@@ -25,10 +25,11 @@ import numpy as np
 from flax import struct
 
 from modarm_jax import program_cache
-from modarm_jax.errors import ConfigError, ModarmError
-from modarm_jax.host import check_instance, check_int, check_number, check_numbers
+from modarm_jax.errors import ConfigError
+from modarm_jax.host import check_instance
 from modarm_jax.rl import dqn as dqn
 from modarm_jax.rl import replay as replay
+from modarm_jax.rl.checks import ENV_RANGES, HPARAM_RANGES, check_hparam, check_train_field
 from modarm_jax.rl.env import (
     ActionTable,
     Env,
@@ -92,20 +93,6 @@ class TrainConfig:
                               f"{self.replay_capacity}")  # fmt: skip
 
 
-def check_train_field(name: str, value) -> None:
-    """One TrainConfig field checked (ConfigError naming it and the value): algo one of
-    dqn.ALGOS, max_grad_norm None or a finite number > 0, every other field an integer >= 1
-    (learning_starts >= 0)."""
-    if name == "algo":
-        if value not in dqn.ALGOS:
-            raise ConfigError(f"algo: unknown algo {value!r}; choose from {list(dqn.ALGOS)}")
-    elif name == "max_grad_norm":
-        if value is not None:
-            check_number(name, value, 0.0, None, ConfigError, lo_open=True)
-    else:
-        check_int(name, value, 0 if name == "learning_starts" else 1, error=ConfigError)
-
-
 @struct.dataclass
 class HParams:
     """Vmappable hyperparameters. eps_decay: per-iteration linear decrease of epsilon;
@@ -120,27 +107,6 @@ class HParams:
     eps_decay: float = 1e-4
     priority_eps: float = 1e-6
     env: EnvParams = struct.field(default_factory=EnvParams)
-
-
-# the range of each HParams number: (lo, hi); the learning rate and priority_eps are > 0
-HPARAM_RANGES = {"learning_rate": (0.0, None), "gamma": (0.0, 1.0), "alpha": (0.0, None),
-                 "beta": (0.0, 1.0), "eps_start": (0.0, 1.0), "eps_end": (0.0, 1.0),
-                 "eps_decay": (0.0, None), "priority_eps": (0.0, None)}  # fmt: skip
-# the range of each EnvParams number (the rewards: any finite number); tolerances are > 0
-ENV_RANGES = {"eps_p": (0.0, None), "eps_n": (0.0, 2.0), "w_j": (0.0, None), "w_m": (0.0, None),
-              "p_o": (0.0, 1.0), "fail_cost": (0.0, None), "reach_reward": (None, None),
-              "fail_reward": (None, None)}  # fmt: skip
-_OPEN = ("learning_rate", "priority_eps", "eps_p", "eps_n")
-
-
-def check_hparam(
-    name: str, value, field: str | None = None, error: type[ModarmError] = ConfigError
-) -> np.ndarray:
-    """One HParams or EnvParams number (or an array of them, for vmapped sweeps) checked
-    against HPARAM_RANGES / ENV_RANGES: finite, in range (`error` naming `field`, default the
-    name, and the value)."""
-    lo, hi = HPARAM_RANGES[name] if name in HPARAM_RANGES else ENV_RANGES[name]
-    return check_numbers(field or name, value, lo, hi, error, lo_open=name in _OPEN)
 
 
 def check_hparams(hp) -> HParams:

@@ -14,7 +14,7 @@ from typing import Any
 from modarm_jax.errors import ModarmError
 from modarm_jax.host import as_path, check_number, read_input_text
 from modarm_jax.rl import PRESETS, EnvParams, HParams, TrainConfig, hparams_for_tasks
-from modarm_jax.rl.learner import ENV_RANGES, HPARAM_RANGES, check_hparam, check_train_field
+from modarm_jax.rl.checks import ENV_RANGES, HPARAM_RANGES, check_hparam, check_train_field
 from modarm_jax.tasks import load_tasks
 
 __all__ = [
