@@ -38,6 +38,14 @@ EPILOG = (
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser with one-line errors, like the command's own (exit 2): the usage is
+    one --help away. The sub-command parsers are of this class too."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _add_global_options(parser: argparse.ArgumentParser, after_command: bool) -> None:
     """Add the global options to `parser`. After a command they default to SUPPRESS, so an
     option given there replaces the one given before the command, and one not given there
@@ -62,9 +70,7 @@ def _commands(parser: argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     """The `modarm` parser: every command group's sub-commands, each accepting the global
     options too."""
-    p = argparse.ArgumentParser(
-        prog="modarm", description="Design modular robot arms with JAX.", epilog=EPILOG
-    )
+    p = _Parser(prog="modarm", description="Design modular robot arms with JAX.", epilog=EPILOG)
     _add_global_options(p, after_command=False)
     sub = p.add_subparsers(dest="command", required=True)
     for group in COMMAND_GROUPS:

@@ -74,6 +74,27 @@ def test_search_with_the_library_after_the_command(tiny_library, tmp_path, capsy
     assert "tasks[0].position" in capsys.readouterr().err
 
 
+@pytest.mark.bad_input
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (
+            ["search", "t.json", "--out", "o", "--method", "bogus"],
+            "argument --method: invalid choice",
+        ),
+        (["check", "d.json", "t.json", "--restarts", "abc"], "argument --restarts: invalid int"),
+        (["evaluate"], "the following arguments are required: design"),
+        (["bogus"], "argument command: invalid choice: 'bogus'"),
+    ],
+)
+def test_a_malformed_command_line_is_one_line_and_exit_2(argv, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and len(err.strip().splitlines()) == 1, err
+    assert message in err and "--help" in err and "Traceback" not in err
+
+
 def test_help_says_where_global_options_go(capsys):
     with pytest.raises(SystemExit):
         main(["--help"])
