@@ -400,3 +400,13 @@ def test_array_and_scalar_checks_share_one_rule():
     np.testing.assert_array_equal(check_numbers("v", [[0.5, 1.0]], 0.0, 1.0), [[0.5, 1.0]])
     with pytest.raises(M.ModarmError, match=r"v\[0\]\[1\]: must be a number in \[0.0, 1.0\]"):
         check_numbers("v", [[0.5, 2.0]], 0.0, 1.0)
+
+
+def test_an_infinite_checkpoint_interval_means_only_the_last():
+    """inf is the one non-finite interval accepted: a search's own training run uses it."""
+    from modarm_jax.rl.training_runs import check_checkpoint_every
+
+    assert check_checkpoint_every("checkpoint_every_s", INF) == INF
+    assert check_checkpoint_every("checkpoint_every_s", 0) == 0.0
+    with pytest.raises(M.ModarmError, match="checkpoint_every_s: must be a finite number"):
+        check_checkpoint_every("checkpoint_every_s", -INF)

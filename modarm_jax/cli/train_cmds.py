@@ -11,7 +11,6 @@ from pathlib import Path
 from modarm_jax.cli.library_cmds import library_from_args
 from modarm_jax.cli.options import PresetChoices, seed_from_args
 from modarm_jax.errors import ModarmError
-from modarm_jax.host import check_number
 
 ALGOS = ("ddqn_per", "ddqn", "dqn")
 ALGO_LABELS = {"ddqn_per": "DDQN+PER", "ddqn": "DDQN", "dqn": "DQN"}
@@ -54,12 +53,13 @@ def _train_one(args, algo: str, run: Path, config, hp, lib, tasks) -> float | No
 def cmd_train(args) -> int:
     """`modarm train`: 0 on success, 130 after Ctrl-C (checkpoint and metrics kept)."""
     from modarm_jax.rl import plot_training, preset
+    from modarm_jax.rl.training_runs import check_checkpoint_every
     from modarm_jax.tasks import load_tasks
 
     if args.rounds is not None and args.rounds < 1:
         raise ModarmError(f"train: --rounds must be >= 1, got {args.rounds}")
     seed_from_args(args)
-    check_number("--checkpoint-every", args.checkpoint_every, 0.0)
+    check_checkpoint_every("--checkpoint-every", args.checkpoint_every)
     algos = ALGOS if args.algo == "all" else (args.algo,)
     overrides = {} if args.rounds is None else {"num_rounds": args.rounds}
     configs = {a: preset(args.preset, algo=a, **overrides) for a in algos}  # errors before work
@@ -102,7 +102,7 @@ def add_parsers(subparsers) -> None:
                    help="start over even if OUT holds a checkpoint")  # fmt: skip
     s.add_argument("--rounds", type=int, help="rounds to train (default: the preset's)")
     s.add_argument("--checkpoint-every", type=float, default=10.0, metavar="S",
-                   help="seconds between checkpoints (default 10; 0: after every chunk)")  # fmt: skip
+                   help="seconds between checkpoints (default 10; 0: after every chunk; inf: only at the end)")  # fmt: skip
     s.add_argument("--no-progress", dest="progress", action="store_false",
                    help="no progress bar on stderr")  # fmt: skip
     s.set_defaults(func=cmd_train)

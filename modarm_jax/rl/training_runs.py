@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import math
 import os
 import sys
 import time
@@ -128,6 +129,12 @@ def _as_library(library: Library | str | Path | None) -> Library:
     return check_instance("library", library, Library)
 
 
+def check_checkpoint_every(field: str, value) -> float:
+    """A checkpoint interval [s]: a number >= 0, or inf (no checkpoint before the last one);
+    else a ModarmError naming `field` and the value."""
+    return math.inf if value == math.inf else check_number(field, value, 0.0)
+
+
 def _check_args(config, hparams, seed, checkpoint_every_s, tasks) -> None:
     """train_design's settings checked before any work (a ModarmError naming each)."""
     if config is not None:
@@ -136,7 +143,7 @@ def _check_args(config, hparams, seed, checkpoint_every_s, tasks) -> None:
         check_hparams(hparams)
     if seed is not None:
         check_int("seed", seed, 0, program_cache.SEED_MAX)
-    check_number("checkpoint_every_s", checkpoint_every_s, 0.0)
+    check_checkpoint_every("checkpoint_every_s", checkpoint_every_s)
     if tasks is not None:
         check_instance("tasks", tasks, Tasks, TaskError)
 
@@ -249,7 +256,7 @@ def train_design(
     must then be the same except num_rounds (which may grow to train longer), the library the
     same modules and `tasks` the same tasks. A finished run is returned as it is.
     Ctrl-C raises TrainingInterrupted (a KeyboardInterrupt): the last checkpoint (at most
-    `checkpoint_every_s` [s] old; one after every chunk with 0) stays intact and metrics.csv /
+    `checkpoint_every_s` [s] old; one after every chunk with 0, only the last with inf) stays intact and metrics.csv /
     rounds.csv keep only the rows up to it. `tasks`: train on these tasks (Tasks) instead of
     random ones; the reach test then uses their strictest tolerances (hparams_for_tasks)."""
     _check_args(config, hparams, seed, checkpoint_every_s, tasks)

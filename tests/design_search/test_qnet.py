@@ -35,7 +35,8 @@ def test_bundled_network_builds_designs_that_reach_random_targets(library):
         one = make_tasks(pos[i : i + 1], tasks.direction[i : i + 1])
         res = beam_search(q_fn, tables, one, beam_width=1, max_candidates=1)
         designs.append([library.names[k] for k in res.modules[0] if k >= 0])
-    ev = evaluate(library, designs, tasks, key=jax.random.PRNGKey(0))  # one batched, exact check
+    # the network was trained under the paper's acceptance: its designs are judged by it
+    ev = evaluate(library, designs, tasks, key=jax.random.PRNGKey(0), constraints="paper")
     reached = int(np.trace(ev.reached))
     assert reached >= N // 3, f"greedy designs reached only {reached}/{N} random targets"
 
