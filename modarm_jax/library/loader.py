@@ -290,7 +290,7 @@ def as_designs(library: Library, designs) -> list[Design]:
     if not isinstance(designs, Sequence) or isinstance(designs, str):
         raise DesignError(f"designs: expected a Design, a list of module names or a list of "
                           f"them, got {type(designs).__name__} {designs!r}")  # fmt: skip
-    if isinstance(designs, Sequence) and designs and all(isinstance(n, str) for n in designs):
+    if designs and all(isinstance(n, str) for n in designs):
         return [library.design(designs)]
     out = []
     for d in designs:

@@ -169,8 +169,7 @@ def evaluate(
     if not isinstance(tasks, Tasks):
         raise TaskError(f"tasks: expected Tasks (load_tasks, make_tasks or sample_tasks), got "
                         f"{type(tasks).__name__}")  # fmt: skip
-    check_instance("library", library, Library)
-    ds = as_designs(library, designs)
+    ds = as_designs(library, designs)  # checks the library too
     n = len(ds) * len(tasks)
     check_memory("evaluate", n * BYTES_PER_LANE, f"{len(ds):,} designs x {len(tasks):,} tasks")
     w_j, w_m = check_weights(w_j, w_m)
