@@ -44,9 +44,10 @@ __all__ = ["METHODS", "DEFAULT_BUDGET", "SEARCH_IK", "FINAL_IK", "BATCH_SIZES", 
 
 METHODS = ("ga", "exhaustive", "random", "ddqn")
 DEFAULT_BUDGET = {"ga": 2000, "random": 2000, "exhaustive": 100_000, "ddqn": 500}
-# Search-time scorer (single stage) and the final exact check (stage 2 equal to stage 1, so the
-# two stages share one compilation).
-SEARCH_IK = IKConfig(iterations=64, restarts=8, reseed_every=6)
+# Search-time scorer (single stage; only `reached` and the errors of the near misses count, so
+# the self-collision check skips the starts that miss the tolerances) and the final exact check
+# (stage 2 equal to stage 1, so the two stages share one compilation).
+SEARCH_IK = IKConfig(iterations=64, restarts=8, reseed_every=6, self_check_misses=False)
 FINAL_IK = IKConfig(iterations=64, restarts=8, stage2_restarts=8, stage2_iterations=64)
 # design batch sizes of the device scorer, each one compiled program: the GA and the ddqn
 # search score at most a few dozen new designs at a time (64), exhaustive and random search

@@ -29,6 +29,7 @@ from modarm_jax.ik.feasibility import (
     GRAVITY,
     lanes_holding_torques,
     lanes_self_free,
+    lanes_self_free_where,
     lanes_torque_ratio,
 )
 from modarm_jax.ik.kernel import SoAChain, SoATargets, as_f32_chain, dls_step, pack_chain, soa_chain
@@ -48,6 +49,7 @@ __all__ = [
     "with_constraints",
     "GRAVITY",
     "lanes_self_free",
+    "lanes_self_free_where",
     "lanes_holding_torques",
     "lanes_torque_ratio",
     "solve",

@@ -28,7 +28,10 @@ class IKConfig:
     more positions apart, IKParams.self_margin). torques: the static torque of every joint,
     holding the arm and the payload still, must be within its effort limit. Both are checked on
     the collision candidates; False for both is the paper's acceptance
-    (with_constraints(config, "paper")).
+    (with_constraints(config, "paper")). self_check_misses: False runs the self-collision
+    check only on the candidates that meet the tolerances inside the limits, collision-free
+    and within the torques (all that `reached` needs: the search's scorer and the RL env,
+    where few do); an unreached target's reported restart is then picked without it.
     """
 
     iterations: int = 96
@@ -41,6 +44,7 @@ class IKConfig:
     collision_candidates: int = 2
     self_collision: bool = True
     torques: bool = True
+    self_check_misses: bool = True
 
     @property
     def has_stage2(self) -> bool:

@@ -27,7 +27,11 @@ from modarm_jax.ik.collision import (
 )
 from modarm_jax.ik.config import Boxes, IKConfig, IKParams, IKResult
 from modarm_jax.ik.fastmath import fused_outputs
-from modarm_jax.ik.feasibility import lanes_self_free, lanes_torque_ratio
+from modarm_jax.ik.feasibility import (
+    lanes_self_free,
+    lanes_self_free_where,
+    lanes_torque_ratio,
+)
 from modarm_jax.ik.kernel import (
     as_f32_chain,
     dls_step,
@@ -94,23 +98,30 @@ def _solve(chain, target_pos, target_dir, key, boxes, config: IKConfig, params, 
     checks = boxes is not None or config.floor or config.self_collision or config.torques
     if checks and 0 < C < R:
         lanes = _collision_candidates(lanes, C, params)
-    free, self_free, ratio = _lanes_feasible(chain, P, lanes[0], boxes, config, params, payload)
+    free, self_free, ratio = _lanes_feasible(chain, P, lanes, boxes, config, params, payload)
     q_lanes, pos_err, dir_err, within, err = lanes
     return _best_restart(q_lanes, pos_err, dir_err, within, err, free, self_free, ratio, params)
 
 
-def _lanes_feasible(chain, P, q_lanes, boxes, config: IKConfig, params: IKParams, payload):
-    """(collision_free, self_collision_free, torque_ratio) [R, B] of the lanes q_lanes; the
-    checks the config leaves out pass (True, True, 0)."""
+def _lanes_feasible(chain, P, lanes, boxes, config: IKConfig, params: IKParams, payload):
+    """(collision_free, self_collision_free, torque_ratio) [R, B] of the lanes (q_lanes,
+    pos_err, dir_err, within, err); the checks the config leaves out pass (True, True, 0).
+    Without config.self_check_misses only the lanes that meet the tolerances inside the limits,
+    collision-free and within the torques get the self-collision check (True elsewhere)."""
+    q_lanes, pos_err, dir_err, within = lanes[:4]
     R, B = q_lanes.shape[:2]
     free = _lanes_free(chain, P, q_lanes, boxes, config.floor)
     Fr = lanes_frames(P, q_lanes) if config.self_collision and config.torques else None
-    self_free = jnp.ones((R, B), bool)
-    if config.self_collision:
-        self_free = lanes_self_free(chain, P, q_lanes, params.self_margin, Fr)
     ratio = jnp.zeros((R, B), jnp.float32)
     if config.torques:
         ratio = lanes_torque_ratio(chain, P, q_lanes, payload, Fr)
+    self_free = jnp.ones((R, B), bool)
+    if config.self_collision and config.self_check_misses:
+        self_free = lanes_self_free(chain, P, q_lanes, params.self_margin, Fr)
+    elif config.self_collision:
+        met = (pos_err <= params.eps_p) & (dir_err <= params.eps_n) & within
+        need = met & free & (ratio <= 1.0)
+        self_free = lanes_self_free_where(chain, P, q_lanes, need, params.self_margin, Fr)
     return free, self_free, ratio
 
 

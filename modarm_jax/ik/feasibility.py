@@ -26,6 +26,7 @@ from modarm_jax.kinematics import Chain, pair_rule
 __all__ = [
     "GRAVITY",
     "lanes_self_free",
+    "lanes_self_free_where",
     "lanes_holding_torques",
     "lanes_torque_ratio",
 ]
@@ -71,6 +72,35 @@ def lanes_self_free(
     return ~jax.lax.fori_loop(1, n // 2 + 1, shift, jnp.zeros((C, B), bool))
 
 
+def lanes_self_free_where(
+    chain: Chain, P: jax.Array, q_lanes: jax.Array, need: jax.Array, margin, Fr=None
+) -> jax.Array:
+    """lanes_self_free of only the lanes where need [C, B] (True elsewhere): those lanes,
+    gathered _NEED_TILE at a time, through a loop that stops after the last of them (the
+    search's scorer checks the few of its lanes that meet the tolerances)."""
+    C, B = need.shape
+    L, S = C * B, q_lanes.shape[-1]
+    Fr = (lanes_frames(P, q_lanes) if Fr is None else Fr).reshape(S + 1, 12, L)
+    q_flat = q_lanes.reshape(L, S)
+    count = jnp.sum(need)
+    tile = min(_NEED_TILE, L)
+    order = jnp.nonzero(need.reshape(L), size=-(-L // tile) * tile, fill_value=0)[0]
+    per_lane = chain.sphere_radius.ndim == 2
+
+    def block(i, free):
+        sel = jax.lax.dynamic_slice_in_dim(order, i * tile, tile)
+        b = sel % B
+        ch = jax.tree.map(lambda x: x[b], chain) if per_lane else chain
+        P_t = P[:, b] if per_lane else P
+        ok = lanes_self_free(ch, P_t, q_flat[sel][None], margin, Fr[:, :, sel][:, :, None])[0]
+        valid = i * tile + jnp.arange(tile) < count
+        return free.at[jnp.where(valid, sel, L)].set(ok, mode="drop")
+
+    free = jax.lax.fori_loop(0, -(-count // tile), block, jnp.ones(L, bool))
+    return free.reshape(C, B)
+
+
+_NEED_TILE = 64  # lanes per step of lanes_self_free_where
 _PAIR_CHUNK = 512  # listed pairs tested per loop step
 _LANE_TILE = 512  # lanes per pass over the pair list: their sphere centres stay in cache
 

@@ -8,6 +8,7 @@ respected, no collision sphere inside an obstacle, target not inside an obstacle
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -156,8 +157,11 @@ def _target_blocked(target_pos: jax.Array, occupancy: jax.Array) -> jax.Array:
 def make_reach_fn(tables: ModuleTables, config: IKConfig = IKConfig(restarts=4)):  # noqa: B008
     """reach_fn(key, modules [N], target_pos [3], target_dir [3], occupancy [8,8,4], params)
     -> bool for the environment; params supplies eps_p and eps_n (e.g. env.EnvParams). The
-    chain has search_slots(tables) joint slots (designs with more joints never reach)."""
+    chain has search_slots(tables) joint slots (designs with more joints never reach). Only
+    `reached` is returned, so the self-collision check skips the starts that miss the
+    tolerances (IKConfig.self_check_misses)."""
     S = search_slots(tables)
+    config = dataclasses.replace(config, self_check_misses=False)
 
     def reach_fn(key, modules, target_pos, target_dir, occupancy, params) -> jax.Array:
         chain, fits = checked_chain(tables, modules, S, config)
@@ -174,8 +178,8 @@ def make_reach_batch_fn(tables: ModuleTables, config: IKConfig = IKConfig(restar
     answers as vmapping reach_fn (key k gives design k the starts it would get alone), but one
     solve over K per-lane chains with the restarts as the outer lane axis: ~25% faster than
     the vmap, whose [K, restarts] lane layout the CPU vectorizes worse."""
-
     S = search_slots(tables)
+    config = dataclasses.replace(config, self_check_misses=False)
 
     def reach_batch_fn(keys, modules, target_pos, target_dir, occupancy, params) -> jax.Array:
         chains, fits = jax.vmap(checked_chain, in_axes=(None, 0, None, None))(

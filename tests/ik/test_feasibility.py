@@ -169,3 +169,40 @@ def test_solve_rejects_self_collision_and_overloaded_joints(library):
     again = solve(ch, pos, dirs, jax.random.key(0), None, cfg)
     infeasible = ~np.asarray(again.self_collision_free) | (np.asarray(again.torque_ratio) > 1)
     assert infeasible.any()  # the FK poses include self-colliding or overloaded ones
+
+
+@pytest.mark.parametrize("per_lane", [False, True])
+def test_self_check_of_the_needed_lanes_only_equals_the_full_check_there(
+    library, per_lane, monkeypatch
+):
+    """lanes_self_free_where (the scorer's and the env's check: only the lanes that could be
+    reached) flags what lanes_self_free flags on the needed lanes, over several loop steps, and
+    passes the others; a shared chain and one chain per lane (three designs in turn)."""
+    from modarm_jax.ik import feasibility, lanes_self_free_where
+    from modarm_jax.kinematics import stack_chains
+
+    rng = np.random.default_rng(5)
+    designs = [library.design(DEMO)]
+    while len(designs) < 3:
+        d = library.design(random_design(rng, library, 12))
+        if 2 <= d.num_joints <= SLOTS:
+            designs.append(d)
+    chains = trim_spheres([compile_chain(d, SLOTS) for d in designs])
+    B = 96
+    if per_lane:
+        ch = stack_chains([chains[b % 3] for b in range(B)])
+        k = np.asarray(ch.num_joints)[None, :, None]
+    else:
+        ch = as_f32_chain(chains[0])
+        k = int(ch.num_joints)
+    q = rng.uniform(-np.pi, np.pi, (2, B, SLOTS)) * (np.arange(SLOTS) < k)
+    q = jnp.asarray(q, jnp.float32)
+    need = rng.random((2, B)) < 0.4
+    full = np.asarray(_self_free(ch, q))
+    monkeypatch.setattr(feasibility, "_NEED_TILE", 16)  # ~5 loop steps
+    where = jax.jit(lambda c, q, n: lanes_self_free_where(c, pack_chain(c), q, n, 0.0))
+    got = np.asarray(where(ch, q, jnp.asarray(need)))
+    np.testing.assert_array_equal(got, np.where(need, full, True))
+    assert (~full[need]).any() and full[need].any()  # both outcomes among the needed lanes
+    none = np.asarray(where(ch, q, jnp.zeros((2, B), bool)))
+    assert none.all()
