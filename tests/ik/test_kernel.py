@@ -105,7 +105,7 @@ def test_per_lane_chain_iteration_is_vectorized(tmp_path):
     env.pop("MODARM_NO_XLA_FLAGS", None)
     env["XLA_FLAGS"] = f"--xla_dump_to={tmp_path}"
     subprocess.run([sys.executable, "-c", _VECTORIZED_SCRIPT], env=env, check=True, timeout=300)
-    irs = list(tmp_path.glob("*jit_solve*fusion*ir-with-opt.ll"))
+    irs = list(tmp_path.glob("*jit_*solve*fusion*ir-with-opt.ll"))  # jit__solve: solve's body
     assert irs, "no LLVM IR dumped"
     biggest = max(irs, key=lambda p: p.stat().st_size).read_text()
     assert len(re.findall(r"<\d+ x float>", biggest)) > 100, "the DLS loop was not vectorized"
