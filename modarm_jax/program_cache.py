@@ -88,13 +88,14 @@ def _aval(x) -> tuple | None:
     return (tuple(a.shape), str(a.dtype), bool(a.weak_type))
 
 
-def call(name: str, fn: Callable, args: tuple, static: Hashable = None):
+def call(name: str, fn: Callable, args: tuple, static: Hashable = None, options=()):
     """fn(*args) through a program compiled once per signature and kept on disk.
 
     fn: a function of array pytrees (traceable; arrays it needs go in args, not in its
     closure); static: a hashable value that, with name, identifies everything else fn depends
     on (its static configuration): calls with the same name and static must pass the same fn.
-    Returns what jax.jit(fn)(*args) returns."""
+    options: XLA compiler options ((name, value) pairs) of the program. Returns what
+    jax.jit(fn)(*args) returns."""
     import jax
 
     from modarm_jax.compile_cache import cache_dir
@@ -102,12 +103,14 @@ def call(name: str, fn: Callable, args: tuple, static: Hashable = None):
     leaves, in_tree = jax.tree.flatten(args)
     avals = tuple(_aval(x) for x in leaves)
     root = cache_dir()
+    options = tuple(options)
     if root is None or None in avals:  # no cache folder, or typed keys: jit as usual
-        jitted = _JITTED.get((name, static))
+        jitted = _JITTED.get((name, static, options))
         if jitted is None:
-            jitted = _JITTED[(name, static)] = jax.jit(fn)
+            jitted = jax.jit(fn, compiler_options=dict(options) or None)
+            _JITTED[(name, static, options)] = jitted
         return jitted(*args)
-    signature = (name, static, in_tree, avals)
+    signature = (name, static, in_tree, avals, options)
     program = _PROGRAMS.get(signature)
     if program is None:
         program = _load_or_compile(root / "programs", signature, fn)
@@ -160,7 +163,7 @@ def _compile(entry: Path, signature: tuple, fn: Callable, digest: str) -> tuple[
     import jax
     from jax.experimental import serialize_executable
 
-    name, _, in_tree, avals = signature
+    name, _, in_tree, avals, options = signature
     box: dict[str, Any] = {}
 
     def flat(*leaves):
@@ -171,7 +174,7 @@ def _compile(entry: Path, signature: tuple, fn: Callable, digest: str) -> tuple[
     # cache does not serialize whole (a reload misses functions)
     flat.__name__ = flat.__qualname__ = f"{name}_{digest[:12]}"
     specs = [jax.ShapeDtypeStruct(s, d, weak_type=w) for s, d, w in avals]
-    compiled = jax.jit(flat).lower(*specs).compile()
+    compiled = jax.jit(flat).lower(*specs).compile(dict(options) or None)
     try:
         executable = serialize_executable.serialize(compiled)
     except (ValueError, NotImplementedError):  # not serializable: this process only

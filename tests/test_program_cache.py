@@ -125,3 +125,25 @@ def test_struct_dataclass_is_a_frozen_pytree_with_static_fields():
     assert p.replace(scale=1.0).scale == 1.0 and p.scale == 3.0
     with pytest.raises(dataclasses.FrozenInstanceError):
         p.scale = 5.0  # type: ignore[misc]
+
+
+def test_compiler_options_make_a_program_of_their_own(cache, monkeypatch):
+    """A call with XLA options compiles (and keeps) its own program with those options, and
+    gives the results of the plain one; so does the path without a cache folder."""
+    seen = []
+    real_lower = jax.stages.Lowered.compile
+
+    def compile_(self, compiler_options=None):
+        seen.append(compiler_options)
+        return real_lower(self, compiler_options)
+
+    monkeypatch.setattr(jax.stages.Lowered, "compile", compile_)
+    args = _args()
+    opts = (("xla_cpu_use_fusion_emitters", False),)
+    plain = program_cache.call("affine", affine, args)
+    legacy = program_cache.call("affine", affine, args, options=opts)
+    _same(legacy, plain)
+    assert len(list(cache.glob("affine-*.bin"))) == 2
+    assert seen == [None, dict(opts)]
+    monkeypatch.setenv("MODARM_CACHE_DIR", "off")
+    _same(program_cache.call("affine", affine, args, options=opts), plain)

@@ -137,14 +137,25 @@ def solve_on_host(
 ) -> IKResult:
     """`solve` for host code, with numpy results: through program_cache, so that a later
     process with the same shapes loads the compiled program instead of tracing, lowering and
-    compiling it again."""
+    compiling it again. A batch of at most SMALL_BATCH targets compiles with SMALL_OPTIONS."""
 
     def run(chain, target_pos, target_dir, key, boxes, params, payload):
         return solve(chain, target_pos, target_dir, key, boxes, config, params, payload)
 
     payload = np.asarray(payload, np.float32)
     args = (chain, target_pos, target_dir, key, boxes, params, payload)
-    return jax.device_get(program_cache.call("ik_solve", run, args, static=config))
+    small = np.shape(target_pos)[0] <= SMALL_BATCH and jax.default_backend() == "cpu"
+    options = SMALL_OPTIONS if small else ()
+    return jax.device_get(program_cache.call("ik_solve", run, args, config, options))
+
+
+# XLA:CPU's legacy loop emitters instead of its fusion emitters for a solver batch of at most
+# SMALL_BATCH targets (a check of a few designs, a search's final check): ~20% less compile time
+# (shared chain, 256 targets: 6.8-8.1 -> 5.2-6.2 s) at the same speed or faster (3.4-3.8 against
+# 4.0-5.2 ms per call; one chain per target: 48-52 -> 29-37 ms). Larger batches keep the fusion
+# emitters, which run 4096 targets ~1.4x faster.
+SMALL_BATCH = 256
+SMALL_OPTIONS = (("xla_cpu_use_fusion_emitters", False),)
 
 
 def _solver_inputs(chain: Chain, boxes, target_pos, target_dir):
