@@ -1,5 +1,6 @@
-"""Shared fixtures: the bundled library, a tiny test library, and the --runslow / --runperf
-switches (tests marked `slow` or `perf` are skipped by default; `make test-all` runs them)."""
+"""Shared fixtures: the bundled library, a tiny test library, the --runslow / --runperf
+switches (tests marked `slow` or `perf` are skipped by default; `make test-all` runs them) and
+the default suite's compiler setting (pytest_configure)."""
 
 from __future__ import annotations
 
@@ -23,6 +24,22 @@ def pytest_addoption(parser):
     parser.addoption(
         "--runperf", action="store_true", default=False, help="run checks of compiled programs"
     )
+
+
+def pytest_configure(config):
+    """The default suite compiles with XLA:CPU's legacy loop emitters: about half the suite's
+    time is XLA compiling small programs, which these compile much faster, with the same
+    float32 arithmetic (the programs run slower, which these tests do not measure). With the
+    slow tests or the checks of compiled programs (make test-all), or with
+    MODARM_TEST_PRODUCTION_XLA=1, the suite uses the settings users get."""
+    production = config.getoption("--runslow") or config.getoption("--runperf")
+    production |= os.environ.get("MODARM_TEST_PRODUCTION_XLA", "") not in ("", "0")
+    flags = os.environ.get("XLA_FLAGS", "")
+    if not production and "xla_cpu_use_fusion_emitters" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {TEST_XLA_FLAG}".strip()
+
+
+TEST_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
 
 
 def pytest_collection_modifyitems(config, items):
