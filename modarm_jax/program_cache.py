@@ -26,7 +26,7 @@ from modarm_jax.host import files_hash, read_pickle, write_pickle
 __all__ = ["call", "clear_memory", "prng_key", "split", "fold_in"]
 
 _PROGRAMS: dict[tuple, tuple[Callable, Any]] = {}  # this process's programs by call signature
-_JITTED: dict[tuple, Callable] = {}  # jax.jit(fn) by (name, static) when there is no cache
+_JITTED: dict[tuple, Callable] = {}  # jax.jit(fn) by (name, static, options) without a cache
 
 
 def clear_memory() -> None:
