@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import mujoco
+import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = ROOT / "tests" / "data"
@@ -14,6 +15,20 @@ DATA = ROOT / "tests" / "data"
 KNOWN = ("base", "roll", "pitch", "link_300", "gripper")
 MAXM = 5
 BATCH = (64,)
+
+
+def designs_with_joints(lib, first, n: int, seed: int, max_joints: int):
+    """The design `first` (module names), then random designs of lib (up to 12 modules) with
+    2..max_joints joints: n designs in all."""
+    from modarm_jax.design_search.space import random_design
+
+    rng = np.random.default_rng(seed)
+    designs = [lib.design(first)]
+    while len(designs) < n:
+        d = lib.design(random_design(rng, lib, 12))
+        if 2 <= d.num_joints <= max_joints:
+            designs.append(d)
+    return designs
 
 
 def random_designs(lib, rng, n, max_len=10):

@@ -178,15 +178,13 @@ def test_self_check_of_the_needed_lanes_only_equals_the_full_check_there(
     """lanes_self_free_where (the scorer's and the env's check: only the lanes that could be
     reached) flags what lanes_self_free flags on the needed lanes, over several loop steps, and
     passes the others; a shared chain and one chain per lane (three designs in turn)."""
+    from helpers import designs_with_joints
+
     from modarm_jax.ik import feasibility, lanes_self_free_where
     from modarm_jax.kinematics import stack_chains
 
     rng = np.random.default_rng(5)
-    designs = [library.design(DEMO)]
-    while len(designs) < 3:
-        d = library.design(random_design(rng, library, 12))
-        if 2 <= d.num_joints <= SLOTS:
-            designs.append(d)
+    designs = designs_with_joints(library, DEMO, 3, seed=5, max_joints=SLOTS)
     chains = trim_spheres([compile_chain(d, SLOTS) for d in designs])
     B = 96
     if per_lane:

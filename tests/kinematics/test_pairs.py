@@ -9,9 +9,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import designs_with_joints
 
 from modarm_jax.compiler import compile_chain
-from modarm_jax.design_search.space import random_design
 from modarm_jax.ik import as_f32_chain, lanes_self_free, pack_chain
 from modarm_jax.kinematics import (
     PAIR_BUCKETS,
@@ -33,12 +33,7 @@ _self_free = jax.jit(lambda c, q, m: lanes_self_free(c, pack_chain(c), q, m))
 @pytest.fixture(scope="module")
 def chains(library):
     """The demo design and random designs of the bundled library with 2..8 joints."""
-    rng = np.random.default_rng(3)
-    designs = [library.design(DEMO)]
-    while len(designs) < 6:
-        d = library.design(random_design(rng, library, 12))
-        if 2 <= d.num_joints <= SLOTS:
-            designs.append(d)
+    designs = designs_with_joints(library, DEMO, 6, seed=3, max_joints=SLOTS)
     return [trim_spheres([compile_chain(d, SLOTS)])[0] for d in designs]
 
 
