@@ -73,6 +73,10 @@ CASES = {
         _ev(ik_config=M.IKConfig(iterations=-1)),
         "ik_config.iterations: must be an integer >= 1, got -1",
     ),
+    "evaluate ik_config switch": (
+        _ev(ik_config=M.IKConfig(self_check_misses="no")),
+        "ik_config.self_check_misses: expected True or False, got 'no'",
+    ),
     "evaluate ik_params text": (_ev(ik_params="x"), "ik_params: expected IKParams, got str"),
     "evaluate damping nan": (
         _ev(ik_params=M.IKParams(damping=NAN)),

@@ -371,13 +371,19 @@ _PARAMS_LOW = {"damping": (0.0, True), "eps_p": (0.0, True), "eps_n": (0.0, True
                "self_margin": (0.0, False)}  # fmt: skip
 
 
+# IKConfig's on/off settings: the fields whose default is a bool
+_CONFIG_SWITCHES = tuple(
+    f.name for f in dataclasses.fields(IKConfig) if isinstance(f.default, bool)
+)
+
+
 def check_config(config, field: str = "ik_config", error: type[ModarmError] = ModarmError):
     """config when it is an IKConfig whose counts are integers in range (iterations, restarts
     >= 1; the others >= 0) and whose switches are booleans; else `error` naming the field."""
     check_instance(field, config, IKConfig, error)
     for name, lo in _CONFIG_LOW.items():
         check_int(f"{field}.{name}", getattr(config, name), lo, error=error)
-    for name in ("floor", "self_collision", "torques"):
+    for name in _CONFIG_SWITCHES:
         if not isinstance(getattr(config, name), bool):
             raise error(f"{field}.{name}: expected True or False, got {getattr(config, name)!r}")
     return config
