@@ -26,6 +26,9 @@ def pytest_addoption(parser):
     )
 
 
+TEST_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"  # see pytest_configure
+
+
 def pytest_configure(config):
     """The default suite compiles with XLA:CPU's legacy loop emitters: about half the suite's
     time is XLA compiling small programs, which these compile much faster, with the same
@@ -37,9 +40,6 @@ def pytest_configure(config):
     flags = os.environ.get("XLA_FLAGS", "")
     if not production and "xla_cpu_use_fusion_emitters" not in flags:
         os.environ["XLA_FLAGS"] = f"{flags} {TEST_XLA_FLAG}".strip()
-
-
-TEST_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
 
 
 def pytest_collection_modifyitems(config, items):

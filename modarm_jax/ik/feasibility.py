@@ -20,6 +20,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from modarm_jax.host import tree_take
 from modarm_jax.ik.collision import lanes_frames, lanes_last, lanes_points
 from modarm_jax.kinematics import Chain, pair_rule
 
@@ -90,7 +91,7 @@ def lanes_self_free_where(
     def block(i, free):
         sel = jax.lax.dynamic_slice_in_dim(order, i * tile, tile)
         b = sel % B
-        ch = jax.tree.map(lambda x: x[b], chain) if per_lane else chain
+        ch = tree_take(chain, b) if per_lane else chain
         P_t = P[:, b] if per_lane else P
         ok = lanes_self_free(ch, P_t, q_flat[sel][None], margin, Fr[:, :, sel][:, :, None])[0]
         valid = i * tile + jnp.arange(tile) < count

@@ -251,14 +251,15 @@ def train_design(
     (state not loaded).
 
     config/hparams None: the `paper` preset. seed: the run's PRNG seed (None: 0, or the
-    checkpoint's when resuming; another seed than the checkpoint's is refused). With resume=True and a checkpoint in `out`,
-    training continues from it (bitwise the same result as an uninterrupted run); the config
-    must then be the same except num_rounds (which may grow to train longer), the library the
-    same modules and `tasks` the same tasks. A finished run is returned as it is.
-    Ctrl-C raises TrainingInterrupted (a KeyboardInterrupt): the last checkpoint (at most
-    `checkpoint_every_s` [s] old; one after every chunk with 0, only the last with inf) stays intact and metrics.csv /
-    rounds.csv keep only the rows up to it. `tasks`: train on these tasks (Tasks) instead of
-    random ones; the reach test then uses their strictest tolerances (hparams_for_tasks)."""
+    checkpoint's when resuming; another seed than the checkpoint's is refused). With
+    resume=True and a checkpoint in `out`, training continues from it (bitwise the same result
+    as an uninterrupted run); the config must then be the same except num_rounds (which may
+    grow to train longer), the library the same modules and `tasks` the same tasks. A finished
+    run is returned as it is. Ctrl-C raises TrainingInterrupted (a KeyboardInterrupt): the last
+    checkpoint (at most `checkpoint_every_s` [s] old; one after every chunk with 0, only the
+    last with inf) stays intact and metrics.csv / rounds.csv keep only the rows up to it.
+    `tasks`: train on these tasks (Tasks) instead of random ones; the reach test then uses
+    their strictest tolerances (hparams_for_tasks)."""
     _check_args(config, hparams, seed, checkpoint_every_s, tasks)
     out = make_output_dir("train: --out", out)
     library = _as_library(library)
