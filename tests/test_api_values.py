@@ -73,6 +73,10 @@ CASES = {
         _ev(ik_config=M.IKConfig(iterations=-1)),
         "ik_config.iterations: must be an integer >= 1, got -1",
     ),
+    "evaluate physical_reseeds -1": (
+        _ev(ik_config=M.IKConfig(physical_reseeds=-1)),
+        "ik_config.physical_reseeds: must be an integer >= 0, got -1",
+    ),
     "evaluate ik_config switch": (
         _ev(ik_config=M.IKConfig(self_check_misses="no")),
         "ik_config.self_check_misses: expected True or False, got 'no'",

@@ -9,6 +9,7 @@ import sys
 from modarm_jax.cli.library_cmds import library_from_args
 from modarm_jax.cli.options import (
     CHUNK,
+    WORKSPACE_STAGE2_RESTARTS,
     add_ik_options,
     ik_config_from_args,
     payload_from_args,
@@ -136,7 +137,7 @@ def add_parsers(subparsers) -> None:
     s.add_argument("--eps-n", type=float, default=0.1, help="direction tolerance 1-n.n (0.1)")
     s.add_argument("--chunk", type=int, default=CHUNK,
                    help=f"targets per device batch, all devices together ({CHUNK})")  # fmt: skip
-    add_ik_options(s)
+    add_ik_options(s, WORKSPACE_STAGE2_RESTARTS)
     s.add_argument("--devices", type=int, help="use the first N local devices (default: all)")
     s.add_argument("--heights", type=int, default=4, help="z slices in the pictures (4)")
     s.add_argument("--bins", type=int, default=20, help="x, y bins per slice (20)")

@@ -12,19 +12,22 @@ from modarm_jax.host import check_int
 
 __all__: list[str] = []  # used by the command modules only
 
-# reach.DEFAULT_IK's values and reach.DEFAULT_CHUNK, repeated here so that building the parser
-# does not import JAX (tests/cli/test_options.py checks they agree)
-RESTARTS, STAGE2_RESTARTS, ITERATIONS = 1, 8, 96
+# reach.DEFAULT_IK's values (the second stage's starts also of reach.WORKSPACE_IK) and
+# reach.DEFAULT_CHUNK, repeated here so that building the parser does not import JAX
+# (tests/cli/test_options.py checks they agree)
+RESTARTS, STAGE2_RESTARTS, ITERATIONS = 1, 4, 96
+WORKSPACE_STAGE2_RESTARTS = 8
 CHUNK = 4096
 
 
-def add_ik_options(parser: argparse.ArgumentParser) -> None:
-    """--restarts, --stage2-restarts and --iterations (defaults: reach.DEFAULT_IK)."""
+def add_ik_options(parser: argparse.ArgumentParser, stage2_restarts: int = STAGE2_RESTARTS) -> None:
+    """--restarts, --stage2-restarts and --iterations (defaults: reach.DEFAULT_IK; the second
+    stage's starts: stage2_restarts)."""
     parser.add_argument("--restarts", type=int, default=RESTARTS,
                         help=f"IK starts per target in the first stage ({RESTARTS})")  # fmt: skip
-    parser.add_argument("--stage2-restarts", type=int, default=STAGE2_RESTARTS, metavar="N",
+    parser.add_argument("--stage2-restarts", type=int, default=stage2_restarts, metavar="N",
                         help="IK starts per target the first stage missed, in the second "
-                        f"stage ({STAGE2_RESTARTS}; 0: no second stage)")  # fmt: skip
+                        f"stage ({stage2_restarts}; 0: no second stage)")  # fmt: skip
     parser.add_argument("--iterations", type=int, default=ITERATIONS,
                         help=f"DLS iterations per start in the first stage ({ITERATIONS})")  # fmt: skip
     add_constraint_options(parser)

@@ -27,6 +27,7 @@ from modarm_jax.ik.driver import (
 from modarm_jax.ik.fastmath import SINCOS_MAX_ERR, fused_outputs, recip, rsqrt, sincos, wrap_angle
 from modarm_jax.ik.feasibility import (
     GRAVITY,
+    lanes_feasible_where,
     lanes_holding_torques,
     lanes_self_free,
     lanes_self_free_where,
@@ -50,6 +51,7 @@ __all__ = [
     "GRAVITY",
     "lanes_self_free",
     "lanes_self_free_where",
+    "lanes_feasible_where",
     "lanes_holding_torques",
     "lanes_torque_ratio",
     "solve",

@@ -32,6 +32,11 @@ class IKConfig:
     check only on the candidates that meet the tolerances inside the limits, collision-free
     and within the torques (all that `reached` needs: the search's scorer and the RL env,
     where few do); an unreached target's reported restart is then picked without it.
+    physical_reseeds: with either physical check on, this many evenly spaced re-seed rounds
+    (every iterations / reseed_every / (physical_reseeds + 1) rounds) also restart the lanes
+    that meet the tolerances inside the limits but self-collide or overload a joint, so that a
+    start that lands on an infeasible solution tries again within the same iterations (each
+    such round checks only the lanes not cleared by an earlier one; 0: never).
     """
 
     iterations: int = 96
@@ -45,6 +50,7 @@ class IKConfig:
     self_collision: bool = True
     torques: bool = True
     self_check_misses: bool = True
+    physical_reseeds: int = 3
 
     @property
     def has_stage2(self) -> bool:

@@ -28,6 +28,7 @@ from modarm_jax.ik.collision import (
 from modarm_jax.ik.config import Boxes, IKConfig, IKParams, IKResult
 from modarm_jax.ik.fastmath import fused_outputs
 from modarm_jax.ik.feasibility import (
+    lanes_feasible_where,
     lanes_self_free,
     lanes_self_free_where,
     lanes_torque_ratio,
@@ -38,6 +39,7 @@ from modarm_jax.ik.kernel import (
     pack_chain,
     pack_targets,
     reseed,
+    reseed_where,
     seed,
     soa_errors,
     unpack_chain,
@@ -90,7 +92,10 @@ def _solve(chain, target_pos, target_dir, key, boxes, config: IKConfig, params, 
     P = pack_chain(chain)
     T = pack_targets(target_pos, target_dir)
     u0 = _start_fractions(key, S, R, B)
-    q_lanes, pe2, dir_err, within = _iterate(P, T, u0, config, params)
+    infeasible = None
+    if config.physical_reseeds and (config.self_collision or config.torques):
+        infeasible = functools.partial(_infeasible, chain, P, config, params, payload)
+    q_lanes, pe2, dir_err, within = _iterate(P, T, u0, config, params, infeasible)
     pos_err = jnp.sqrt(pe2)
     err = jnp.maximum(pos_err / params.eps_p, dir_err / params.eps_n)
     lanes = (q_lanes, pos_err, dir_err, within, err)
@@ -101,6 +106,15 @@ def _solve(chain, target_pos, target_dir, key, boxes, config: IKConfig, params, 
     free, self_free, ratio = _lanes_feasible(chain, P, lanes, boxes, config, params, payload)
     q_lanes, pos_err, dir_err, within, err = lanes
     return _best_restart(q_lanes, pos_err, dir_err, within, err, free, self_free, ratio, params)
+
+
+def _infeasible(chain, P, config: IKConfig, params: IKParams, payload, q_lanes, need):
+    """[R, B]: the lanes `need` whose q_lanes [R, B, S] self-collide or overload a joint (the
+    physical checks of config; obstacles and floor are left to the final check)."""
+    ok = lanes_feasible_where(
+        chain, P, q_lanes, need, payload, params.self_margin, config.self_collision, config.torques
+    )
+    return need & ~ok
 
 
 def _lanes_feasible(chain, P, lanes, boxes, config: IKConfig, params: IKParams, payload):
@@ -189,10 +203,12 @@ def _start_fractions(key: jax.Array, S: int, R: int, B: int) -> jax.Array:
     return jax.random.uniform(key, (S, R, B), jnp.float32)
 
 
-def _iterate(P: jax.Array, T: jax.Array, u0: jax.Array, config: IKConfig, params: IKParams):
+def _iterate(P, T, u0, config: IKConfig, params: IKParams, infeasible=None):
     """The DLS iterations of every lane from the starts u0 [S, R, B] of the packed chain P and
     targets T: q_lanes [R, B, S] [rad], squared position error [R, B] [m^2], direction error
-    [R, B] and within-limits flag [R, B] of the final iterate."""
+    [R, B] and within-limits flag [R, B] of the final iterate. With `infeasible` (q_lanes,
+    valid [R, B]) -> [R, B], config.physical_reseeds evenly spaced re-seed rounds also restart
+    the valid lanes (tolerances met inside the limits) that it flags."""
     S, R, B = u0.shape
     c, t = unpack_chain(P, S), unpack_targets(T)
     if S == 0:  # a fixed tool: only the check
@@ -218,10 +234,28 @@ def _iterate(P: jax.Array, T: jax.Array, u0: jax.Array, config: IKConfig, params
         q = tuple(Q[k] for k in range(S))
         u = tuple(u0[k] for k in range(S))
         out = reseed(q, c, t, params, u, rnd.astype(jnp.float32), rnd == rounds)
-        return (jnp.stack(out[:S]), *out[S:])
+        carry = (jnp.stack(out[:S]), *out[S:], *carry[4:])
+        if infeasible is None:
+            return carry
+        on = (rnd % per == 0) & (rnd // per <= config.physical_reseeds) & (rnd < rounds)
+        return jax.lax.cond(on, checkpoint, lambda rnd, carry: carry, rnd, carry)
+
+    per = max(1, rounds // (config.physical_reseeds + 1))  # rounds between the checkpoints
+
+    def checkpoint(rnd, carry):
+        """Restart the valid lanes that are physically infeasible; `cleared` lanes passed an
+        earlier checkpoint and are not checked again."""
+        Q, pe2, dir_err, within, cleared = carry
+        ok = (pe2 <= params.eps_p * params.eps_p) & (dir_err <= params.eps_n) & (within > 0.5)
+        bad = infeasible(jnp.moveaxis(Q, 0, -1), ok & ~cleared)
+        u = tuple(u0[k] for k in range(S))
+        q = tuple(Q[k] for k in range(S))
+        q = reseed_where(q, unpack_chain(P, S), u, rnd.astype(jnp.float32) - 0.5, bad)
+        return (jnp.stack(q), pe2, dir_err, within, (ok & ~bad) | cleared)
 
     zeros = jnp.zeros((R, B), jnp.float32)
-    Q, pe2, dir_err, within = jax.lax.fori_loop(0, rounds, round_body, (Q, zeros, zeros, zeros))
+    carry = (Q, zeros, zeros, zeros) + (() if infeasible is None else (zeros > 1,))
+    Q, pe2, dir_err, within = jax.lax.fori_loop(0, rounds, round_body, carry)[:4]
     return jnp.moveaxis(Q, 0, -1), pe2, dir_err, within > 0.5  # q_lanes [R, B, S]
 
 

@@ -28,6 +28,7 @@ __all__ = [
     "GRAVITY",
     "lanes_self_free",
     "lanes_self_free_where",
+    "lanes_feasible_where",
     "lanes_holding_torques",
     "lanes_torque_ratio",
 ]
@@ -77,28 +78,75 @@ def lanes_self_free_where(
     chain: Chain, P: jax.Array, q_lanes: jax.Array, need: jax.Array, margin, Fr=None
 ) -> jax.Array:
     """lanes_self_free of only the lanes where need [C, B] (True elsewhere): those lanes,
-    gathered _NEED_TILE at a time, through a loop that stops after the last of them (the
-    search's scorer checks the few of its lanes that meet the tolerances)."""
+    gathered a tile at a time, through a loop that stops after the last of them (the search's
+    scorer checks the few of its lanes that meet the tolerances)."""
     C, B = need.shape
     L, S = C * B, q_lanes.shape[-1]
     Fr = (lanes_frames(P, q_lanes) if Fr is None else Fr).reshape(S + 1, 12, L)
     q_flat = q_lanes.reshape(L, S)
+
+    def tile_free(sel):
+        ch, P_t = _tile_chain(chain, P, sel % B)
+        return lanes_self_free(ch, P_t, q_flat[sel][None], margin, Fr[:, :, sel][:, :, None])[0]
+
+    return _where_tiles(need, _tile_size(chain), tile_free)
+
+
+def lanes_feasible_where(
+    chain: Chain, P: jax.Array, q_lanes: jax.Array, need: jax.Array, payload, margin,
+    self_collision: bool = True, torques: bool = True,
+) -> jax.Array:  # fmt: skip
+    """[C, B] flags: no self-collision (margin [m]) and static torques within the efforts
+    (payload [kg], scalar or [B]) at q_lanes [C, B, S], of only the lanes where need (True
+    elsewhere; frames, torques and pairs computed for those lanes alone, a tile at a time):
+    the solver's in-loop re-seed checks, where few lanes are new."""
+    C, B = need.shape
+    L, S = C * B, q_lanes.shape[-1]
+    q_flat = q_lanes.reshape(L, S)
+    pay = jnp.asarray(payload, jnp.float32)
+
+    def tile_ok(sel):
+        ch, P_t = _tile_chain(chain, P, sel % B)
+        q_t = q_flat[sel][None]
+        Fr = lanes_frames(P_t, q_t)
+        ok = jnp.ones(sel.shape, bool)
+        if torques:
+            pay_t = pay if pay.ndim == 0 else pay[sel % B]
+            ok = ok & (lanes_torque_ratio(ch, P_t, q_t, pay_t, Fr)[0] <= 1.0)
+        if self_collision:
+            ok = ok & lanes_self_free(ch, P_t, q_t, margin, Fr)[0]
+        return ok
+
+    return _where_tiles(need, _tile_size(chain), tile_ok)
+
+
+def _tile_size(chain: Chain) -> int:
+    """Lanes per step of a `_where` check: _LANE_TILE for a shared chain (its pair list is
+    tested over whole tiles), _NEED_TILE for one chain per target (gathered per lane)."""
+    return _NEED_TILE if chain.sphere_radius.ndim == 2 else _LANE_TILE
+
+
+def _tile_chain(chain: Chain, P: jax.Array, b: jax.Array) -> tuple[Chain, jax.Array]:
+    """The chain and packed chain of the tile's lanes (targets b): shared ones as they are."""
+    if chain.sphere_radius.ndim == 2:
+        return tree_take(chain, b), P[:, b]
+    return chain, P
+
+
+def _where_tiles(need: jax.Array, tile: int, tile_ok) -> jax.Array:
+    """[C, B]: tile_ok(sel) [tile] of the lanes need [C, B] (flat indices sel, padded with lane
+    0), gathered `tile` at a time through a loop that stops after the last; True elsewhere."""
+    L = need.size
+    tile = min(tile, L)
     count = jnp.sum(need)
-    tile = min(_NEED_TILE, L)
     order = jnp.nonzero(need.reshape(L), size=-(-L // tile) * tile, fill_value=0)[0]
-    per_lane = chain.sphere_radius.ndim == 2
 
-    def block(i, free):
+    def block(i, ok):
         sel = jax.lax.dynamic_slice_in_dim(order, i * tile, tile)
-        b = sel % B
-        ch = tree_take(chain, b) if per_lane else chain
-        P_t = P[:, b] if per_lane else P
-        ok = lanes_self_free(ch, P_t, q_flat[sel][None], margin, Fr[:, :, sel][:, :, None])[0]
         valid = i * tile + jnp.arange(tile) < count
-        return free.at[jnp.where(valid, sel, L)].set(ok, mode="drop")
+        return ok.at[jnp.where(valid, sel, L)].set(tile_ok(sel), mode="drop")
 
-    free = jax.lax.fori_loop(0, -(-count // tile), block, jnp.ones(L, bool))
-    return free.reshape(C, B)
+    return jax.lax.fori_loop(0, -(-count // tile), block, jnp.ones(L, bool)).reshape(need.shape)
 
 
 _NEED_TILE = 64  # lanes per step of lanes_self_free_where

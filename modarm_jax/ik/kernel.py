@@ -285,6 +285,16 @@ def reseed(
     return fused_outputs(*new_q, pos_err2, dir_err, within_f)
 
 
+def reseed_where(q: tuple, c: SoAChain, u0: tuple, rnd: jax.Array, mask: jax.Array) -> tuple:
+    """q with the lanes `mask` restarted at lower + (upper - lower) * frac(u0 + rnd * alpha_k)
+    (the per-lane Kronecker sequence of `reseed`, at a fractional `rnd` for offsets of its own)."""
+    new_q = []
+    for k in range(len(q)):
+        u = u0[k] + rnd * _kronecker_alpha(k)
+        new_q.append(jnp.where(mask, seed(u - jnp.floor(u), c, k), q[k]))
+    return fused_outputs(*new_q)
+
+
 # Kronecker (additive golden-ratio-like) sequence offsets for re-seeding: frac(sqrt(prime)).
 _PRIMES = (2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37, 41, 43, 47, 53, 59, 61, 67, 71, 73, 79)
 

@@ -159,9 +159,10 @@ def make_reach_fn(tables: ModuleTables, config: IKConfig = IKConfig(restarts=4))
     -> bool for the environment; params supplies eps_p and eps_n (e.g. env.EnvParams). The
     chain has search_slots(tables) joint slots (designs with more joints never reach). Only
     `reached` is returned, so the self-collision check skips the starts that miss the
-    tolerances (IKConfig.self_check_misses)."""
+    tolerances (IKConfig.self_check_misses); no mid-solve physical re-seeds (physical_reseeds:
+    the restarts are the retries, and the environment's step stays as fast)."""
     S = search_slots(tables)
-    config = dataclasses.replace(config, self_check_misses=False)
+    config = dataclasses.replace(config, self_check_misses=False, physical_reseeds=0)
 
     def reach_fn(key, modules, target_pos, target_dir, occupancy, params) -> jax.Array:
         chain, fits = checked_chain(tables, modules, S, config)
@@ -179,7 +180,7 @@ def make_reach_batch_fn(tables: ModuleTables, config: IKConfig = IKConfig(restar
     solve over K per-lane chains with the restarts as the outer lane axis: ~25% faster than
     the vmap, whose [K, restarts] lane layout the CPU vectorizes worse."""
     S = search_slots(tables)
-    config = dataclasses.replace(config, self_check_misses=False)
+    config = dataclasses.replace(config, self_check_misses=False, physical_reseeds=0)
 
     def reach_batch_fn(keys, modules, target_pos, target_dir, occupancy, params) -> jax.Array:
         chains, fits = jax.vmap(checked_chain, in_axes=(None, 0, None, None))(

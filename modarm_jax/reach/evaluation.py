@@ -49,12 +49,13 @@ from modarm_jax.tasks import Tasks, inside_boxes, pad_boxes
 
 __all__ = ["DEFAULT_IK", "Evaluation", "evaluate", "cached_chain", "check_weights"]
 
-# The default solver of evaluate and `modarm check`: one re-seeded start per target, then 8
-# starts for the failures only (ik.solve_two_stage), with the first stage's iterations so the
-# second stage runs on the first stage's program (one compile per call, not two). On
+# The default solver of evaluate and `modarm check`: one re-seeded start per target (which
+# also restarts when it lands on a physically infeasible solution: IKConfig.physical_reseeds),
+# then 4 starts for the failures only (ik.solve_two_stage), with the first stage's iterations
+# so the second stage runs on the first stage's program (one compile per call, not two). On
 # forward-kinematics targets it reaches the share 8 starts for every target reach, at several
 # times the targets/s (experiments/bench_evaluate.py --defaults).
-DEFAULT_IK = IKConfig(stage2_iterations=IKConfig().iterations)
+DEFAULT_IK = IKConfig(stage2_restarts=4, stage2_iterations=IKConfig().iterations)
 
 
 @dataclasses.dataclass
@@ -363,7 +364,8 @@ def warn_without_efforts(library: Library) -> None:
 
 # the lowest value of each IKConfig count (stage 2 and the re-seeding may be off: 0)
 _CONFIG_LOW = {"iterations": 1, "restarts": 1, "reseed_every": 0, "stage2_restarts": 0,
-               "stage2_iterations": 0, "stage2_min_batch": 1, "collision_candidates": 0}  # fmt: skip
+               "stage2_iterations": 0, "stage2_min_batch": 1, "collision_candidates": 0,
+               "physical_reseeds": 0}  # fmt: skip
 # the range of each IKParams number: (lo, lo_open); the tolerances and step sizes are > 0
 _PARAMS_LOW = {"damping": (0.0, True), "eps_p": (0.0, True), "eps_n": (0.0, True),
                "max_step": (0.0, True), "null_gain": (0.0, False), "dir_weight": (0.0, False),

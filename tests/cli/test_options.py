@@ -9,7 +9,7 @@ import pytest
 
 from modarm_jax.cli import options
 from modarm_jax.errors import ModarmError
-from modarm_jax.reach import DEFAULT_CHUNK, DEFAULT_IK
+from modarm_jax.reach import DEFAULT_CHUNK, DEFAULT_IK, WORKSPACE_IK
 
 
 def test_cli_defaults_are_the_engine_defaults():
@@ -20,6 +20,10 @@ def test_cli_defaults_are_the_engine_defaults():
     p = argparse.ArgumentParser()
     options.add_ik_options(p)
     assert options.ik_config_from_args(p.parse_args([])) == DEFAULT_IK
+    assert options.WORKSPACE_STAGE2_RESTARTS == WORKSPACE_IK.stage2_restarts
+    p = argparse.ArgumentParser()
+    options.add_ik_options(p, options.WORKSPACE_STAGE2_RESTARTS)
+    assert options.ik_config_from_args(p.parse_args([]), workspace=True) == WORKSPACE_IK
 
 
 @pytest.mark.parametrize(

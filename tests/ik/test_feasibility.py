@@ -35,10 +35,18 @@ from modarm_jax.kinematics import (
 
 DEMO = ["base_pedestal", "shoulder", "elbow", "link_500", "elbow", "link_350", "wrist", "elbow",
         "gripper"]  # fmt: skip
+DESIGN6 = ["base_pedestal", "shoulder", "elbow", "link_350", "elbow", "link_200", "wrist",
+           "elbow", "wrist", "gripper"]  # fmt: skip
 SLOTS = 8
 
 _torques = jax.jit(lambda c, q, pay: lanes_holding_torques(c, pack_chain(c), q, pay))
 _self_free = jax.jit(lambda c, q: lanes_self_free(c, pack_chain(c), q, 0.0))
+
+
+def _torque_ratio(chain, q):
+    """[C, B]: the largest |static torque| / effort over the joints, without a payload."""
+    effort = np.asarray(chain.effort)[:, None, None]
+    return (np.abs(np.asarray(_torques(chain, q, 0.0))) / effort).max(0)
 
 
 def _model(design, filter_parent=True):
@@ -204,3 +212,68 @@ def test_self_check_of_the_needed_lanes_only_equals_the_full_check_there(
     assert (~full[need]).any() and full[need].any()  # both outcomes among the needed lanes
     none = np.asarray(where(ch, q, jnp.zeros((2, B), bool)))
     assert none.all()
+
+
+@pytest.mark.parametrize("per_lane", [False, True])
+def test_feasible_where_equals_the_full_checks_on_the_needed_lanes(library, per_lane, monkeypatch):
+    """lanes_feasible_where (the solver's mid-solve check: frames, torques and pairs of the
+    needed lanes only) equals no self-collision and torques within the efforts on the needed
+    lanes, over several loop steps, with a payload per target; True elsewhere."""
+    from helpers import designs_with_joints
+
+    from modarm_jax.ik import feasibility, lanes_feasible_where, lanes_torque_ratio
+    from modarm_jax.kinematics import stack_chains
+
+    rng = np.random.default_rng(6)
+    designs = designs_with_joints(library, DEMO, 3, seed=6, max_joints=SLOTS)
+    chains = trim_spheres([compile_chain(d, SLOTS) for d in designs])
+    B = 96
+    ch = stack_chains([chains[b % 3] for b in range(B)]) if per_lane else chains[0]
+    ch = as_f32_chain(ch)
+    k = np.asarray(ch.num_joints)[None, :, None] if per_lane else int(ch.num_joints)
+    q = jnp.asarray(rng.uniform(-np.pi, np.pi, (2, B, SLOTS)) * (np.arange(SLOTS) < k), jnp.float32)
+    pay = jnp.asarray(rng.uniform(0.0, 2.0, B), jnp.float32)
+    need = jnp.asarray(rng.random((2, B)) < 0.4)
+    ratio = jax.jit(lambda c, q, p: lanes_torque_ratio(c, pack_chain(c), q, p))(ch, q, pay)
+    full = np.asarray(_self_free(ch, q)) & (np.asarray(ratio) <= 1.0)
+    monkeypatch.setattr(feasibility, "_NEED_TILE", 16)  # several loop steps either way
+    monkeypatch.setattr(feasibility, "_LANE_TILE", 16)
+    where = jax.jit(lambda c, q, n, p: lanes_feasible_where(c, pack_chain(c), q, n, p, 0.0))
+    got = np.asarray(where(ch, q, need, pay))
+    np.testing.assert_array_equal(got, np.where(need, full, True))
+    assert (~full[need]).any() and full[need].any()  # both outcomes among the needed lanes
+
+
+def test_physical_reseeds_restart_infeasible_solutions_and_leave_the_paper_path(library):
+    """One start, no second stage, on targets of poses that pass the physical checks: the
+    mid-solve physical re-seeds reach more of them than none, every reported solution passes
+    the full checks, and under the paper's acceptance the program is the one without them."""
+    d = library.design(DESIGN6)
+    ch = as_f32_chain(trim_spheres([compile_chain(d, SLOTS)])[0])
+    q = _random_q(ch, 1024, np.random.default_rng(3))
+    q = q[:, np.asarray(_self_free(ch, q))[0] & (_torque_ratio(ch, q)[0] <= 1.0)]
+    m, data = _model(d)
+    tool = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tool")
+    pos, dirs = [], []
+    for b in range(q.shape[1]):
+        data.qpos[:] = q[0, b, : d.num_joints]
+        mujoco.mj_forward(m, data)
+        pos.append(data.site_xpos[tool].copy())
+        dirs.append(data.site_xmat[tool].reshape(3, 3)[:, 2].copy())
+    pos, dirs = np.asarray(pos, np.float32), np.asarray(dirs, np.float32)
+    key = jax.random.key(1)
+    res = {}
+    for n in (0, 3):
+        cfg = IKConfig(floor=False, stage2_restarts=0, physical_reseeds=n)
+        res[n] = solve(ch, pos, dirs, key, None, cfg)
+    reached = np.asarray(res[3].reached)
+    assert reached.sum() > np.asarray(res[0].reached).sum()
+    q3 = np.asarray(res[3].q)[None]
+    assert np.all(np.asarray(_self_free(ch, q3))[0][reached])
+    assert np.all(_torque_ratio(ch, q3)[0][reached] <= 1.0)
+
+    def paper_jaxpr(n):
+        cfg = with_constraints(IKConfig(physical_reseeds=n), "paper")
+        return str(jax.make_jaxpr(lambda p, t: solve(ch, p, t, key, None, cfg))(pos, dirs))
+
+    assert paper_jaxpr(3) == paper_jaxpr(0)
