@@ -1,8 +1,10 @@
 """Benchmark of `modarm evaluate` (reach.workspace_map): targets/s for 10,000 and 100,000
 random targets on this machine, compile time, and memory as the target count grows; and the
 solver defaults of `evaluate` side by side (`--defaults`): the former default, 8 starts per
-target in both stages, against today's, one re-seeded start then 8 starts for the failures only,
-on the same reachable (forward-kinematics) targets in one process.
+target in both stages, against today's, one re-seeded start then 4 starts for the failures only,
+on the same reachable (forward-kinematics) targets in one process, under the paper's acceptance
+(most random poses self-collide or overload a joint: experiments/bench_feasibility.py measures
+the physical checks on targets of feasible poses).
 
 Each target count runs in a fresh child process, so every figure is that run's own: compile
 time (both IK stages share one program; compiled by a warm-up run of one chunk), IK time and
@@ -144,12 +146,12 @@ def defaults_run(n: int, seed: int, repeats: int = 7) -> dict:
     rows = {}
     for label, cfg in (("former default", IKConfig(**OLD_DEFAULT)), ("default", DEFAULT_IK)):
         t0 = time.perf_counter()
-        ev = evaluate(lib, d, tasks, key=key, ik_config=cfg)
+        ev = evaluate(lib, d, tasks, key=key, ik_config=cfg, constraints="paper")
         first = time.perf_counter() - t0
         times = []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            ev = evaluate(lib, d, tasks, key=key, ik_config=cfg)
+            ev = evaluate(lib, d, tasks, key=key, ik_config=cfg, constraints="paper")
             times.append(time.perf_counter() - t0)
         med = statistics.median(times)
         rows[label] = {
@@ -174,9 +176,10 @@ def defaults_main(args) -> int:
     old, new = rows["former default"], rows["default"]
     result = {
         "command": f"python experiments/bench_evaluate.py --defaults --targets {args.targets[0]}",
-        "what": "evaluate(library, design, tasks) with the former default IKConfig and with "
-        "reach.DEFAULT_IK, the same tasks and key, warm (median of 7 calls after one compiling "
-        "call), one fresh process",
+        "what": "evaluate(library, design, tasks, constraints='paper') with the former default "
+        "IKConfig and with reach.DEFAULT_IK, the same tasks and key, warm (median of 7 calls "
+        "after one compiling call), one fresh process; the paper's acceptance, under which "
+        "these targets are reachable (bench_feasibility.py measures the physical checks)",
         "design": list(DESIGN6),
         "targets": f"{args.targets[0]} forward-kinematics poses of random in-limit joint angles "
         "inside the task space, eps_p 0.01 m, eps_n 0.01, no obstacles",

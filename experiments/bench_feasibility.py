@@ -87,14 +87,15 @@ def ik_path(lib, n: int = 8192, repeats: int = 7) -> dict:
     (median of `repeats` warm calls): with the default solver on targets from random poses
     (most of them self-collide or overload a joint, so the second stage re-solves them), with
     the default solver on targets from physically feasible poses, and with the first stage
-    alone on the random poses' targets (the same work per target: the checks' own cost)."""
+    alone, without its mid-solve physical re-seeds, on the random poses' targets (the same work
+    per target: the checks' own cost)."""
     key = jax.random.PRNGKey(0)
     random_targets = fk_tasks(lib, DESIGN6, n, 0, 0.01)
     feasible_targets = feasible_fk_tasks(lib, DESIGN6, n, 0, 0.01)
     cases = (
         ("default", DEFAULT_IK, random_targets),
         ("default_feasible_poses", DEFAULT_IK, feasible_targets),
-        ("stage1", IKConfig(stage2_restarts=0), random_targets),
+        ("stage1", IKConfig(stage2_restarts=0, physical_reseeds=0), random_targets),
     )
     out: dict = {}
     for label, cfg, (d, tasks) in cases:
