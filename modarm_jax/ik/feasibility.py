@@ -149,9 +149,11 @@ def _where_tiles(need: jax.Array, tile: int, tile_ok) -> jax.Array:
     return jax.lax.fori_loop(0, -(-count // tile), block, jnp.ones(L, bool)).reshape(need.shape)
 
 
-_NEED_TILE = 64  # lanes per step of lanes_self_free_where
+_NEED_TILE = 64  # lanes per step of a `_where` check with one chain per target
 _PAIR_CHUNK = 512  # listed pairs tested per loop step
-_LANE_TILE = 512  # lanes per pass over the pair list: their sphere centres stay in cache
+# lanes per pass over a shared chain's pair list (their sphere centres stay in cache), and per
+# step of its `_where` checks
+_LANE_TILE = 512
 
 
 def _listed_hits_tiled(chain: Chain, Fr: jax.Array, at_zero: tuple, rad: jax.Array):

@@ -56,6 +56,19 @@ def _model(design, filter_parent=True):
     return m, mujoco.MjData(m)
 
 
+def _tool_targets(design, q):
+    """The tool site's positions and z-axes [B, 3] (float32) of the exported MJCF at q [1, B, S]."""
+    m, data = _model(design)
+    tool = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tool")
+    pos, dirs = [], []
+    for b in range(q.shape[1]):
+        data.qpos[:] = q[0, b, : design.num_joints]
+        mujoco.mj_forward(m, data)
+        pos.append(data.site_xpos[tool].copy())
+        dirs.append(data.site_xmat[tool].reshape(3, 3)[:, 2].copy())
+    return np.asarray(pos, np.float32), np.asarray(dirs, np.float32)
+
+
 def _random_q(chain, n, rng):
     lo, hi = np.asarray(chain.lower), np.asarray(chain.upper)
     q = np.zeros((1, n, SLOTS))
@@ -158,15 +171,7 @@ def test_solve_rejects_self_collision_and_overloaded_joints(library):
     d = library.design(DEMO)
     ch = as_f32_chain(trim_spheres([compile_chain(d, SLOTS)])[0])
     q = _random_q(ch, 64, np.random.default_rng(2))
-    m, data = _model(d)
-    tool = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tool")
-    pos, dirs = [], []
-    for b in range(q.shape[1]):
-        data.qpos[:] = q[0, b, : d.num_joints]
-        mujoco.mj_forward(m, data)
-        pos.append(data.site_xpos[tool].copy())
-        dirs.append(data.site_xmat[tool].reshape(3, 3)[:, 2].copy())
-    pos, dirs = np.asarray(pos, np.float32), np.asarray(dirs, np.float32)
+    pos, dirs = _tool_targets(d, q)
     cfg = IKConfig(restarts=4, floor=False)
     phys = solve(ch, pos, dirs, jax.random.key(0), None, cfg)
     paper = solve(ch, pos, dirs, jax.random.key(0), None, with_constraints(cfg, "paper"))
@@ -252,15 +257,7 @@ def test_physical_reseeds_restart_infeasible_solutions_and_leave_the_paper_path(
     ch = as_f32_chain(trim_spheres([compile_chain(d, SLOTS)])[0])
     q = _random_q(ch, 1024, np.random.default_rng(3))
     q = q[:, np.asarray(_self_free(ch, q))[0] & (_torque_ratio(ch, q)[0] <= 1.0)]
-    m, data = _model(d)
-    tool = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tool")
-    pos, dirs = [], []
-    for b in range(q.shape[1]):
-        data.qpos[:] = q[0, b, : d.num_joints]
-        mujoco.mj_forward(m, data)
-        pos.append(data.site_xpos[tool].copy())
-        dirs.append(data.site_xmat[tool].reshape(3, 3)[:, 2].copy())
-    pos, dirs = np.asarray(pos, np.float32), np.asarray(dirs, np.float32)
+    pos, dirs = _tool_targets(d, q)
     key = jax.random.key(1)
     res = {}
     for n in (0, 3):
