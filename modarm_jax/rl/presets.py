@@ -64,8 +64,9 @@ PRESETS: dict[str, tuple[TrainConfig, HParams]] = {
 }
 
 # The reach test of the training environment: 4 restarts x 48 DLS iterations. Against a
-# 16-restart, 192-iteration reference on 8,192 random designs and tasks it finds 94.6% of the
-# reachable ones, 96 iterations 95.1% (`python experiments/bench_train.py`, reach_accuracy),
+# 16-restart, 192-iteration reference on 8,192 random designs and tasks, under the physical
+# checks, it finds 86.6% of the reachable ones, 96 iterations 89.8% (before the physical
+# checks: 94.6% and 95.1%; `python experiments/bench_train.py`, reach_accuracy),
 # at about half the cost of the step's reach group.
 ENV_IK_CONFIG = IKConfig(restarts=4, iterations=48)
 
