@@ -36,7 +36,8 @@ class IKConfig:
     (every iterations / reseed_every / (physical_reseeds + 1) rounds) also restart the lanes
     that meet the tolerances inside the limits but self-collide or overload a joint, so that a
     start that lands on an infeasible solution tries again within the same iterations (each
-    such round checks only the lanes not cleared by an earlier one; 0: never).
+    such round checks only the lanes not cleared by an earlier one; 0, or reseed_every 0:
+    never).
     """
 
     iterations: int = 96
