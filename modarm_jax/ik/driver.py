@@ -92,29 +92,37 @@ def _solve(chain, target_pos, target_dir, key, boxes, config: IKConfig, params, 
     P = pack_chain(chain)
     T = pack_targets(target_pos, target_dir)
     u0 = _start_fractions(key, S, R, B)
-    infeasible = None
+    C = config.collision_candidates
+    checks = boxes is not None or config.floor or config.self_collision or config.torques
+    physical = None
     if config.physical_reseeds and (config.self_collision or config.torques):
-        infeasible = functools.partial(_infeasible, chain, P, config, params, payload)
-    q_lanes, pe2, dir_err, within = _iterate(P, T, u0, config, params, infeasible)
+        physical = functools.partial(_physical, chain, P, config, params, payload)
+    # every lane's physical checks in the loop's last round (one copy of their program) when
+    # every lane is a collision candidate and needs them
+    in_loop = physical is not None and config.self_check_misses and S > 0 and not 0 < C < R
+    q_lanes, pe2, dir_err, within, physical_checks = _iterate(
+        P, T, u0, config, params, physical, in_loop
+    )
     pos_err = jnp.sqrt(pe2)
     err = jnp.maximum(pos_err / params.eps_p, dir_err / params.eps_n)
     lanes = (q_lanes, pos_err, dir_err, within, err)
-    C = config.collision_candidates
-    checks = boxes is not None or config.floor or config.self_collision or config.torques
-    if checks and 0 < C < R:
-        lanes = _collision_candidates(lanes, C, params)
-    free, self_free, ratio = _lanes_feasible(chain, P, lanes, boxes, config, params, payload)
+    if in_loop:
+        free = _lanes_free(chain, P, q_lanes, boxes, config.floor)
+        self_free, ratio = physical_checks
+    else:
+        if checks and 0 < C < R:
+            lanes = _collision_candidates(lanes, C, params)
+        free, self_free, ratio = _lanes_feasible(chain, P, lanes, boxes, config, params, payload)
     q_lanes, pos_err, dir_err, within, err = lanes
     return _best_restart(q_lanes, pos_err, dir_err, within, err, free, self_free, ratio, params)
 
 
-def _infeasible(chain, P, config: IKConfig, params: IKParams, payload, q_lanes, need):
-    """[R, B]: the lanes `need` whose q_lanes [R, B, S] self-collide or overload a joint (the
-    physical checks of config; obstacles and floor are left to the final check)."""
-    ok = lanes_feasible_where(
+def _physical(chain, P, config: IKConfig, params: IKParams, payload, q_lanes, need):
+    """(self_collision_free, torque_ratio) [R, B] of the lanes `need` of q_lanes [R, B, S]
+    ((True, 0) elsewhere): the physical checks of config, without obstacles and floor."""
+    return lanes_feasible_where(
         chain, P, q_lanes, need, payload, params.self_margin, config.self_collision, config.torques
     )
-    return need & ~ok
 
 
 def _lanes_feasible(chain, P, lanes, boxes, config: IKConfig, params: IKParams, payload):
@@ -203,17 +211,19 @@ def _start_fractions(key: jax.Array, S: int, R: int, B: int) -> jax.Array:
     return jax.random.uniform(key, (S, R, B), jnp.float32)
 
 
-def _iterate(P, T, u0, config: IKConfig, params: IKParams, infeasible=None):
+def _iterate(P, T, u0, config: IKConfig, params: IKParams, physical=None, final_checks=False):
     """The DLS iterations of every lane from the starts u0 [S, R, B] of the packed chain P and
     targets T: q_lanes [R, B, S] [rad], squared position error [R, B] [m^2], direction error
-    [R, B] and within-limits flag [R, B] of the final iterate. With `infeasible` (q_lanes,
-    valid [R, B]) -> [R, B], config.physical_reseeds evenly spaced re-seed rounds also restart
-    the valid lanes (tolerances met inside the limits) that it flags."""
+    [R, B] and within-limits flag [R, B] of the final iterate, and (self_collision_free,
+    torque_ratio) [R, B] of it when final_checks (else None). With `physical` (q_lanes,
+    need [R, B]) -> (self_collision_free, torque_ratio) of the lanes need,
+    config.physical_reseeds evenly spaced re-seed rounds also restart the valid lanes
+    (tolerances met inside the limits) that self-collide or overload a joint."""
     S, R, B = u0.shape
     c, t = unpack_chain(P, S), unpack_targets(T)
     if S == 0:  # a fixed tool: only the check
         pe2, dir_err, within = (jnp.broadcast_to(x, (R, B)) for x in soa_errors((), c, t))
-        return jnp.zeros((R, B, 0), jnp.float32), pe2, dir_err, within
+        return jnp.zeros((R, B, 0), jnp.float32), pe2, dir_err, within, None
     # q is carried as one [S, R, B] array: a loop body of a few thunks runs sequentially
     # (XLA:CPU's thunk executor otherwise schedules the 15 per-slot copies of a tuple
     # carry as a task graph, ~10 us per DLS iteration)
@@ -235,28 +245,35 @@ def _iterate(P, T, u0, config: IKConfig, params: IKParams, infeasible=None):
         u = tuple(u0[k] for k in range(S))
         out = reseed(q, c, t, params, u, rnd.astype(jnp.float32), rnd == rounds)
         carry = (jnp.stack(out[:S]), *out[S:], *carry[4:])
-        if infeasible is None:
+        if physical is None:
             return carry
         on = (rnd % per == 0) & (rnd // per <= config.physical_reseeds) & (rnd < rounds)
+        on = on | (final_checks & (rnd == rounds))
         return jax.lax.cond(on, checkpoint, lambda rnd, carry: carry, rnd, carry)
 
     per = max(1, rounds // (config.physical_reseeds + 1))  # rounds between the checkpoints
 
     def checkpoint(rnd, carry):
-        """Restart the valid lanes that are physically infeasible; `cleared` lanes passed an
-        earlier checkpoint and are not checked again."""
-        Q, pe2, dir_err, within, cleared = carry
+        """Restart the valid lanes that are physically infeasible (`cleared` lanes passed an
+        earlier checkpoint and are not checked again); in the last round, check every lane."""
+        Q, pe2, dir_err, within, cleared, _, _ = carry
         ok = (pe2 <= params.eps_p * params.eps_p) & (dir_err <= params.eps_n) & (within > 0.5)
-        bad = infeasible(jnp.moveaxis(Q, 0, -1), ok & ~cleared)
+        last = rnd == rounds
+        free, ratio = physical(jnp.moveaxis(Q, 0, -1), (ok & ~cleared) | last)
+        bad = ok & ~cleared & ~(free & (ratio <= 1.0)) & ~last
         u = tuple(u0[k] for k in range(S))
         q = tuple(Q[k] for k in range(S))
         q = reseed_where(q, unpack_chain(P, S), u, rnd.astype(jnp.float32) - 0.5, bad)
-        return (jnp.stack(q), pe2, dir_err, within, (ok & ~bad) | cleared)
+        return (jnp.stack(q), pe2, dir_err, within, (ok & ~bad) | cleared, free, ratio)
 
     zeros = jnp.zeros((R, B), jnp.float32)
-    carry = (Q, zeros, zeros, zeros) + (() if infeasible is None else (zeros > 1,))
-    Q, pe2, dir_err, within = jax.lax.fori_loop(0, rounds, round_body, carry)[:4]
-    return jnp.moveaxis(Q, 0, -1), pe2, dir_err, within > 0.5  # q_lanes [R, B, S]
+    carry = (Q, zeros, zeros, zeros)
+    if physical is not None:
+        carry = (*carry, zeros > 1, zeros < 1, zeros)
+    out = jax.lax.fori_loop(0, rounds, round_body, carry)
+    Q, pe2, dir_err, within = out[:4]
+    checks = out[5:] if final_checks else None
+    return jnp.moveaxis(Q, 0, -1), pe2, dir_err, within > 0.5, checks  # q_lanes [R, B, S]
 
 
 def _collision_candidates(lanes: tuple, C: int, params: IKParams) -> tuple:

@@ -89,35 +89,37 @@ def lanes_self_free_where(
         ch, P_t = _tile_chain(chain, P, sel % B)
         return lanes_self_free(ch, P_t, q_flat[sel][None], margin, Fr[:, :, sel][:, :, None])[0]
 
-    return _where_tiles(need, _tile_size(chain), tile_free)
+    return _where_tiles(need, _tile_size(chain), tile_free, jnp.ones(L, bool))
 
 
 def lanes_feasible_where(
     chain: Chain, P: jax.Array, q_lanes: jax.Array, need: jax.Array, payload, margin,
     self_collision: bool = True, torques: bool = True,
-) -> jax.Array:  # fmt: skip
-    """[C, B] flags: no self-collision (margin [m]) and static torques within the efforts
-    (payload [kg], scalar or [B]) at q_lanes [C, B, S], of only the lanes where need (True
-    elsewhere; frames, torques and pairs computed for those lanes alone, a tile at a time):
-    the solver's in-loop re-seed checks, where few lanes are new."""
+) -> tuple[jax.Array, jax.Array]:  # fmt: skip
+    """(self_collision_free [C, B], torque_ratio [C, B]) at q_lanes [C, B, S] (margin [m];
+    payload [kg], scalar or [B]; as lanes_self_free and lanes_torque_ratio) of only the lanes
+    where need ((True, 0) elsewhere, and for a check left out): frames, torques and pairs
+    computed for those lanes alone, a tile at a time. The solver's in-loop checks, where the
+    re-seed rounds check the few lanes that are new."""
     C, B = need.shape
     L, S = C * B, q_lanes.shape[-1]
     q_flat = q_lanes.reshape(L, S)
     pay = jnp.asarray(payload, jnp.float32)
 
-    def tile_ok(sel):
+    def tile_checks(sel):
         ch, P_t = _tile_chain(chain, P, sel % B)
         q_t = q_flat[sel][None]
         Fr = lanes_frames(P_t, q_t)
-        ok = jnp.ones(sel.shape, bool)
+        free, ratio = jnp.ones(sel.shape, bool), jnp.zeros(sel.shape, jnp.float32)
         if torques:
             pay_t = pay if pay.ndim == 0 else pay[sel % B]
-            ok = ok & (lanes_torque_ratio(ch, P_t, q_t, pay_t, Fr)[0] <= 1.0)
+            ratio = lanes_torque_ratio(ch, P_t, q_t, pay_t, Fr)[0]
         if self_collision:
-            ok = ok & lanes_self_free(ch, P_t, q_t, margin, Fr)[0]
-        return ok
+            free = lanes_self_free(ch, P_t, q_t, margin, Fr)[0]
+        return free, ratio
 
-    return _where_tiles(need, _tile_size(chain), tile_ok)
+    init = (jnp.ones(L, bool), jnp.zeros(L, jnp.float32))
+    return _where_tiles(need, _tile_size(chain), tile_checks, init)
 
 
 def _tile_size(chain: Chain) -> int:
@@ -133,20 +135,22 @@ def _tile_chain(chain: Chain, P: jax.Array, b: jax.Array) -> tuple[Chain, jax.Ar
     return chain, P
 
 
-def _where_tiles(need: jax.Array, tile: int, tile_ok) -> jax.Array:
-    """[C, B]: tile_ok(sel) [tile] of the lanes need [C, B] (flat indices sel, padded with lane
-    0), gathered `tile` at a time through a loop that stops after the last; True elsewhere."""
+def _where_tiles(need: jax.Array, tile: int, tile_fn, init):
+    """tile_fn(sel) (arrays [tile], flat lane indices sel padded with lane 0) of the lanes need
+    [C, B], gathered `tile` at a time through a loop that stops after the last, scattered into
+    init (arrays [C * B]; elsewhere they keep its values); returned as [C, B]."""
     L = need.size
     tile = min(tile, L)
     count = jnp.sum(need)
     order = jnp.nonzero(need.reshape(L), size=-(-L // tile) * tile, fill_value=0)[0]
 
-    def block(i, ok):
+    def block(i, out):
         sel = jax.lax.dynamic_slice_in_dim(order, i * tile, tile)
-        valid = i * tile + jnp.arange(tile) < count
-        return ok.at[jnp.where(valid, sel, L)].set(tile_ok(sel), mode="drop")
+        at = jnp.where(i * tile + jnp.arange(tile) < count, sel, L)
+        return jax.tree.map(lambda o, v: o.at[at].set(v, mode="drop"), out, tile_fn(sel))
 
-    return jax.lax.fori_loop(0, -(-count // tile), block, jnp.ones(L, bool)).reshape(need.shape)
+    out = jax.lax.fori_loop(0, -(-count // tile), block, init)
+    return jax.tree.map(lambda o: o.reshape(need.shape), out)
 
 
 _NEED_TILE = 64  # lanes per step of a `_where` check with one chain per target

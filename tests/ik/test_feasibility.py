@@ -221,9 +221,9 @@ def test_self_check_of_the_needed_lanes_only_equals_the_full_check_there(
 
 @pytest.mark.parametrize("per_lane", [False, True])
 def test_feasible_where_equals_the_full_checks_on_the_needed_lanes(library, per_lane, monkeypatch):
-    """lanes_feasible_where (the solver's mid-solve check: frames, torques and pairs of the
-    needed lanes only) equals no self-collision and torques within the efforts on the needed
-    lanes, over several loop steps, with a payload per target; True elsewhere."""
+    """lanes_feasible_where (the solver's in-loop checks: frames, torques and pairs of the
+    needed lanes only) equals lanes_self_free and lanes_torque_ratio on the needed lanes, over
+    several loop steps, with a payload per target; (True, 0) elsewhere."""
     from helpers import designs_with_joints
 
     from modarm_jax.ik import feasibility, lanes_feasible_where, lanes_torque_ratio
@@ -239,14 +239,19 @@ def test_feasible_where_equals_the_full_checks_on_the_needed_lanes(library, per_
     q = jnp.asarray(rng.uniform(-np.pi, np.pi, (2, B, SLOTS)) * (np.arange(SLOTS) < k), jnp.float32)
     pay = jnp.asarray(rng.uniform(0.0, 2.0, B), jnp.float32)
     need = jnp.asarray(rng.random((2, B)) < 0.4)
-    ratio = jax.jit(lambda c, q, p: lanes_torque_ratio(c, pack_chain(c), q, p))(ch, q, pay)
-    full = np.asarray(_self_free(ch, q)) & (np.asarray(ratio) <= 1.0)
+    ratio = np.asarray(
+        jax.jit(lambda c, q, p: lanes_torque_ratio(c, pack_chain(c), q, p))(ch, q, pay)
+    )
+    free = np.asarray(_self_free(ch, q))
     monkeypatch.setattr(feasibility, "_NEED_TILE", 16)  # several loop steps either way
     monkeypatch.setattr(feasibility, "_LANE_TILE", 16)
     where = jax.jit(lambda c, q, n, p: lanes_feasible_where(c, pack_chain(c), q, n, p, 0.0))
-    got = np.asarray(where(ch, q, need, pay))
-    np.testing.assert_array_equal(got, np.where(need, full, True))
-    assert (~full[need]).any() and full[need].any()  # both outcomes among the needed lanes
+    got_free, got_ratio = (np.asarray(x) for x in where(ch, q, need, pay))
+    need = np.asarray(need)
+    np.testing.assert_array_equal(got_free, np.where(need, free, True))
+    np.testing.assert_allclose(got_ratio, np.where(need, ratio, 0.0), rtol=1e-6)
+    ok = free & (ratio <= 1.0)
+    assert (~ok[need]).any() and ok[need].any()  # both outcomes among the needed lanes
 
 
 def test_physical_reseeds_restart_infeasible_solutions_and_leave_the_paper_path(library):
