@@ -9,7 +9,11 @@ with the paper's acceptance, in one process:
    cubes): a GA search per group with the paper's acceptance; its best design re-checked with
    the physical checks at payload 0 and 1 kg (how many feasible designs the checks turn
    infeasible); then a GA search with the physical checks at payload 0 and 1 kg (how many
-   groups stay solvable).
+   groups stay solvable);
+4. the mid-solve physical re-seeds (IKConfig.physical_reseeds) on targets of feasible poses:
+   one jitted first stage of 4096 targets per number of rounds (median of 21 calls, timed
+   alternately with the paper's acceptance), and the targets `evaluate` of 8192 misses per
+   rounds and second-stage starts.
 
 Writes experiments/results/feasibility_bench.json and prints markdown tables.
 
@@ -19,6 +23,7 @@ Writes experiments/results/feasibility_bench.json and prints markdown tables.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import statistics
@@ -48,7 +53,7 @@ from modarm_jax.reach import DEFAULT_IK  # noqa: E402
 from modarm_jax.tasks import load_tasks, pad_boxes  # noqa: E402
 
 ACCEPTANCE = ("paper", "physical")
-PARTS = ("ik", "scorer", "table5")
+PARTS = ("ik", "scorer", "table5", "reseeds")
 
 
 def _median_s(fn, repeats: int = 5) -> float:
@@ -159,6 +164,39 @@ def scorer_path(lib) -> dict:
     return out
 
 
+def reseed_path(lib, repeats: int = 21) -> dict:
+    """The first stage alone (one start, no second stage) on 4096 targets of feasible poses per
+    number of re-seed rounds, against the paper's acceptance; then the targets the default
+    solver misses of 8192 per (rounds, second-stage starts)."""
+    from modarm_jax.compiler import compile_chain
+    from modarm_jax.ik import IKParams, as_f32_chain, solve
+    from modarm_jax.kinematics import trim_spheres, with_self_pairs
+
+    d, tasks = feasible_fk_tasks(lib, DESIGN6, 4096, 0, 0.01)
+    ch = as_f32_chain(with_self_pairs(trim_spheres([compile_chain(lib.design(DESIGN6), 8)])[0]))
+    tp, td = np.asarray(tasks.position, np.float32), np.asarray(tasks.direction, np.float32)
+    key, prm = jax.random.PRNGKey(0), IKParams(eps_p=0.01, eps_n=0.01)
+    cfgs = {"paper": with_constraints(IKConfig(stage2_restarts=0), "paper")}
+    cfgs |= {f"{n} rounds": IKConfig(stage2_restarts=0, physical_reseeds=n) for n in (0, 1, 3, 5)}
+    fns = {
+        k: jax.jit(lambda p, t, c=c: solve(ch, p, t, key, None, c, prm)) for k, c in cfgs.items()
+    }
+    reached = {k: float(np.mean(f(tp, td).reached)) for k, f in fns.items()}
+    times: dict = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, f in fns.items():
+            times[k].append(_median_s(lambda f=f: jax.block_until_ready(f(tp, td)), 1))
+    stage1 = {k: {"median_ms": 1e3 * statistics.median(times[k]), "reached_share": reached[k]}
+              for k in fns}  # fmt: skip
+    d, tasks = feasible_fk_tasks(lib, DESIGN6, 8192, 0, 0.01)
+    missed = {}
+    for n, s2 in ((0, 8), (0, 4), (3, 4), (3, 2)):
+        cfg = dataclasses.replace(DEFAULT_IK, physical_reseeds=n, stage2_restarts=s2)
+        ev = evaluate(lib, d, tasks, key=key, ik_config=cfg)
+        missed[f"{n} rounds, stage 2 {s2}"] = int((~ev.reached).sum())
+    return {"stage1_4096": stage1, "evaluate_8192_missed": missed}
+
+
 def table5_groups(lib, groups: int, budget: int) -> dict:
     """Per group: the paper-acceptance GA design and its physical re-check (payload 0, 1 kg),
     and GA searches with the physical checks (payload 0, 1 kg)."""
@@ -204,6 +242,8 @@ def main() -> int:
         result["scorer_path"] = scorer_path(lib)
     if "table5" in args.parts:
         result["table5_groups"] = table5_groups(lib, args.groups, args.budget)
+    if "reseeds" in args.parts:
+        result["reseeds"] = reseed_path(lib)
     Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.out}\n")
     _print_tables(result)
@@ -227,6 +267,11 @@ def _print_tables(result: dict) -> None:
     if t5:
         print(f"\nTable 5 groups ({t5['groups']}, GA budget {t5['budget']}): "
               f"{t5['feasible_counts']}")  # fmt: skip
+    if "reseeds" in result:
+        print("\n| first stage, 4096 targets | ms per call | reached |\n|---|---|---|")
+        for k, r in result["reseeds"]["stage1_4096"].items():
+            print(f"| {k} | {r['median_ms']:.1f} | {100 * r['reached_share']:.1f}% |")
+        print(f"\nmissed of 8192: {result['reseeds']['evaluate_8192_missed']}")
 
 
 if __name__ == "__main__":
