@@ -137,13 +137,17 @@ def ik_path(lib, n: int = 8192, repeats: int = 7) -> dict:
 
 
 def scorer_path(lib) -> dict:
-    """One reach_batch call of 64 random designs on the demo tasks under each acceptance."""
+    """One reach_batch call of 64 random designs on the demo tasks under each acceptance, and
+    under the physical checks with the re-seed rounds the scorer leaves out
+    (physical_reseeds=3: "physical_reseeds")."""
     tasks = pad_boxes(load_tasks(ROOT / "experiments" / "tasks" / "demo_tasks.json"))
     rng = np.random.default_rng(0)
     designs = [random_design(rng, lib, 15) for _ in range(64)]
     out = {}
-    for c in ACCEPTANCE:
-        cfg = with_constraints(SEARCH_IK, c)
+    reseeds = dataclasses.replace(SEARCH_IK, physical_reseeds=3)
+    for c, cfg in [(c, with_constraints(SEARCH_IK, c)) for c in ACCEPTANCE] + [
+        ("physical_reseeds", reseeds)
+    ]:
         sc = make_scorer(lib, tasks, cfg, jax.random.PRNGKey(0), 0.1, 0.1, (64,), 10_000)
         idx = np.full((64, NMAX), -1, np.int32)
         for i, d in enumerate(designs):
@@ -161,6 +165,7 @@ def scorer_path(lib) -> dict:
             "design_task_pairs_reached": int(np.asarray(r.reached)[:, : len(tasks)].sum()),
         }
     out["slowdown"] = out["physical"]["median_ms"] / out["paper"]["median_ms"]
+    out["reseeds_slowdown"] = out["physical_reseeds"]["median_ms"] / out["physical"]["median_ms"]
     return out
 
 
@@ -264,6 +269,11 @@ def _print_tables(result: dict) -> None:
               f"{sc['physical']['median_ms']:.0f} | {sc['slowdown']:.1f}x |")  # fmt: skip
         print(f"| reach_batch first call (compile) [s] | {sc['paper']['first_call_s']:.1f} | "
               f"{sc['physical']['first_call_s']:.1f} | |")  # fmt: skip
+        r = sc["physical_reseeds"]
+        print(f"\nscorer with 3 re-seed rounds: {r['median_ms']:.0f} ms "
+              f"({sc['reseeds_slowdown']:.2f}x the physical checks without), "
+              f"{r['design_task_pairs_reached']} design-task pairs reached "
+              f"(without: {sc['physical']['design_task_pairs_reached']})")  # fmt: skip
     if t5:
         print(f"\nTable 5 groups ({t5['groups']}, GA budget {t5['budget']}): "
               f"{t5['feasible_counts']}")  # fmt: skip
