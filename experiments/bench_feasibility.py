@@ -65,14 +65,22 @@ def _median_s(fn, repeats: int = 5) -> float:
     return statistics.median(times)
 
 
+def design_chain(lib, names):
+    """The float32 chain (8 slots, trimmed spheres, its self-collision pair list) of design
+    `names`, as evaluate builds it."""
+    from modarm_jax.compiler import compile_chain
+    from modarm_jax.ik import as_f32_chain
+    from modarm_jax.kinematics import trim_spheres, with_self_pairs
+
+    return as_f32_chain(with_self_pairs(trim_spheres([compile_chain(lib.design(names), 8)])[0]))
+
+
 def feasible_fk_tasks(lib, names, n: int, seed: int, eps: float):
     """n FK tasks of design `names` (as bench_evaluate.fk_tasks) whose sampled pose itself
     passes the physical checks (no self-collision, static torques within the efforts)."""
-    from modarm_jax.compiler import compile_chain
-    from modarm_jax.ik import as_f32_chain, lanes_self_free, lanes_torque_ratio, pack_chain
-    from modarm_jax.kinematics import trim_spheres, with_self_pairs
+    from modarm_jax.ik import lanes_self_free, lanes_torque_ratio, pack_chain
 
-    ch = as_f32_chain(with_self_pairs(trim_spheres([compile_chain(lib.design(names), 8)])[0]))
+    ch = design_chain(lib, names)
 
     @jax.jit
     def ok(q):
@@ -173,12 +181,10 @@ def reseed_path(lib, repeats: int = 21) -> dict:
     """The first stage alone (one start, no second stage) on 4096 targets of feasible poses per
     number of re-seed rounds, against the paper's acceptance; then the targets the default
     solver misses of 8192 per (rounds, second-stage starts)."""
-    from modarm_jax.compiler import compile_chain
-    from modarm_jax.ik import IKParams, as_f32_chain, solve
-    from modarm_jax.kinematics import trim_spheres, with_self_pairs
+    from modarm_jax.ik import IKParams, solve
 
     d, tasks = feasible_fk_tasks(lib, DESIGN6, 4096, 0, 0.01)
-    ch = as_f32_chain(with_self_pairs(trim_spheres([compile_chain(lib.design(DESIGN6), 8)])[0]))
+    ch = design_chain(lib, DESIGN6)
     tp, td = np.asarray(tasks.position, np.float32), np.asarray(tasks.direction, np.float32)
     key, prm = jax.random.PRNGKey(0), IKParams(eps_p=0.01, eps_n=0.01)
     cfgs = {"paper": with_constraints(IKConfig(stage2_restarts=0), "paper")}

@@ -277,10 +277,7 @@ def reseed(
     conv = (pos_err2 <= prm.eps_p * prm.eps_p) & (dir_err <= prm.eps_n)
     near = (pos_err2 <= prm.keep_p * prm.keep_p) & (dir_err <= prm.keep_n) & within
     keep = (conv & within) | (near & ~conv) | skip
-    new_q = []
-    for k in range(len(q)):
-        u = u0[k] + rnd * _kronecker_alpha(k)
-        new_q.append(jnp.where(keep, q[k], seed(u - jnp.floor(u), c, k)))
+    new_q = [jnp.where(keep, q[k], _restart(u0[k], rnd, c, k)) for k in range(len(q))]
     within_f = jnp.where(within, 1.0, 0.0).astype(pos_err2.dtype)
     return fused_outputs(*new_q, pos_err2, dir_err, within_f)
 
@@ -288,11 +285,15 @@ def reseed(
 def reseed_where(q: tuple, c: SoAChain, u0: tuple, rnd: jax.Array, mask: jax.Array) -> tuple:
     """q with the lanes `mask` restarted at lower + (upper - lower) * frac(u0 + rnd * alpha_k)
     (the per-lane Kronecker sequence of `reseed`, at a fractional `rnd` for offsets of its own)."""
-    new_q = []
-    for k in range(len(q)):
-        u = u0[k] + rnd * _kronecker_alpha(k)
-        new_q.append(jnp.where(mask, seed(u - jnp.floor(u), c, k), q[k]))
-    return fused_outputs(*new_q)
+    return fused_outputs(
+        *(jnp.where(mask, _restart(u0[k], rnd, c, k), q[k]) for k in range(len(q)))
+    )
+
+
+def _restart(u0: jax.Array, rnd: jax.Array, c: SoAChain, k: int) -> jax.Array:
+    """Joint k's restart at re-seed round rnd: its range at frac(u0 + rnd * alpha_k) [rad]."""
+    u = u0 + rnd * _kronecker_alpha(k)
+    return seed(u - jnp.floor(u), c, k)
 
 
 # Kronecker (additive golden-ratio-like) sequence offsets for re-seeding: frac(sqrt(prime)).
