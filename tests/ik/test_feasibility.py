@@ -184,6 +184,28 @@ def test_solve_rejects_self_collision_and_overloaded_joints(library):
     assert infeasible.any()  # the FK poses include self-colliding or overloaded ones
 
 
+def _where_case(library, per_lane: bool, seed: int, monkeypatch):
+    """A `_where` check's inputs: a shared chain or one chain per lane (three designs in turn),
+    random joint values q [2, 96, S], lanes needed [2, 96] (40%), and the rng; with tiles of 16
+    lanes, so that either kind of chain takes several loop steps."""
+    from helpers import designs_with_joints
+
+    from modarm_jax.ik import feasibility
+    from modarm_jax.kinematics import stack_chains
+
+    rng = np.random.default_rng(seed)
+    designs = designs_with_joints(library, DEMO, 3, seed=seed, max_joints=SLOTS)
+    chains = trim_spheres([compile_chain(d, SLOTS) for d in designs])
+    B = 96
+    ch = as_f32_chain(stack_chains([chains[b % 3] for b in range(B)]) if per_lane else chains[0])
+    k = np.asarray(ch.num_joints)[None, :, None] if per_lane else int(ch.num_joints)
+    q = jnp.asarray(rng.uniform(-np.pi, np.pi, (2, B, SLOTS)) * (np.arange(SLOTS) < k), jnp.float32)
+    need = rng.random((2, B)) < 0.4
+    monkeypatch.setattr(feasibility, "_NEED_TILE", 16)
+    monkeypatch.setattr(feasibility, "_LANE_TILE", 16)
+    return ch, q, need, rng
+
+
 @pytest.mark.parametrize("per_lane", [False, True])
 def test_self_check_of_the_needed_lanes_only_equals_the_full_check_there(
     library, per_lane, monkeypatch
@@ -191,26 +213,11 @@ def test_self_check_of_the_needed_lanes_only_equals_the_full_check_there(
     """lanes_self_free_where (the scorer's and the env's check: only the lanes that could be
     reached) flags what lanes_self_free flags on the needed lanes, over several loop steps, and
     passes the others; a shared chain and one chain per lane (three designs in turn)."""
-    from helpers import designs_with_joints
+    from modarm_jax.ik import lanes_self_free_where
 
-    from modarm_jax.ik import feasibility, lanes_self_free_where
-    from modarm_jax.kinematics import stack_chains
-
-    rng = np.random.default_rng(5)
-    designs = designs_with_joints(library, DEMO, 3, seed=5, max_joints=SLOTS)
-    chains = trim_spheres([compile_chain(d, SLOTS) for d in designs])
-    B = 96
-    if per_lane:
-        ch = stack_chains([chains[b % 3] for b in range(B)])
-        k = np.asarray(ch.num_joints)[None, :, None]
-    else:
-        ch = as_f32_chain(chains[0])
-        k = int(ch.num_joints)
-    q = rng.uniform(-np.pi, np.pi, (2, B, SLOTS)) * (np.arange(SLOTS) < k)
-    q = jnp.asarray(q, jnp.float32)
-    need = rng.random((2, B)) < 0.4
+    ch, q, need, rng = _where_case(library, per_lane, 5, monkeypatch)
+    B = q.shape[1]
     full = np.asarray(_self_free(ch, q))
-    monkeypatch.setattr(feasibility, "_NEED_TILE", 16)  # ~5 loop steps
     where = jax.jit(lambda c, q, n: lanes_self_free_where(c, pack_chain(c), q, n, 0.0))
     got = np.asarray(where(ch, q, jnp.asarray(need)))
     np.testing.assert_array_equal(got, np.where(need, full, True))
@@ -224,27 +231,15 @@ def test_feasible_where_equals_the_full_checks_on_the_needed_lanes(library, per_
     """lanes_feasible_where (the solver's in-loop checks: frames, torques and pairs of the
     needed lanes only) equals lanes_self_free and lanes_torque_ratio on the needed lanes, over
     several loop steps, with a payload per target; (True, 0) elsewhere."""
-    from helpers import designs_with_joints
+    from modarm_jax.ik import lanes_feasible_where, lanes_torque_ratio
 
-    from modarm_jax.ik import feasibility, lanes_feasible_where, lanes_torque_ratio
-    from modarm_jax.kinematics import stack_chains
-
-    rng = np.random.default_rng(6)
-    designs = designs_with_joints(library, DEMO, 3, seed=6, max_joints=SLOTS)
-    chains = trim_spheres([compile_chain(d, SLOTS) for d in designs])
-    B = 96
-    ch = stack_chains([chains[b % 3] for b in range(B)]) if per_lane else chains[0]
-    ch = as_f32_chain(ch)
-    k = np.asarray(ch.num_joints)[None, :, None] if per_lane else int(ch.num_joints)
-    q = jnp.asarray(rng.uniform(-np.pi, np.pi, (2, B, SLOTS)) * (np.arange(SLOTS) < k), jnp.float32)
-    pay = jnp.asarray(rng.uniform(0.0, 2.0, B), jnp.float32)
-    need = jnp.asarray(rng.random((2, B)) < 0.4)
+    ch, q, need, rng = _where_case(library, per_lane, 6, monkeypatch)
+    pay = jnp.asarray(rng.uniform(0.0, 2.0, q.shape[1]), jnp.float32)
+    need = jnp.asarray(need)
     ratio = np.asarray(
         jax.jit(lambda c, q, p: lanes_torque_ratio(c, pack_chain(c), q, p))(ch, q, pay)
     )
     free = np.asarray(_self_free(ch, q))
-    monkeypatch.setattr(feasibility, "_NEED_TILE", 16)  # several loop steps either way
-    monkeypatch.setattr(feasibility, "_LANE_TILE", 16)
     where = jax.jit(lambda c, q, n, p: lanes_feasible_where(c, pack_chain(c), q, n, p, 0.0))
     got_free, got_ratio = (np.asarray(x) for x in where(ch, q, need, pay))
     need = np.asarray(need)
