@@ -29,7 +29,9 @@ import sys
 import time
 from pathlib import Path
 
-import jax
+os.environ.setdefault("MODARM_CACHE_DIR", "off")  # compile figures without caches
+
+import jax  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 DESIGN = ROOT / "experiments" / "tasks" / "demo_design.json"
@@ -129,9 +131,11 @@ def fk_tasks(lib, names, n: int, seed: int, eps: float, accept=None):
     return d, make_tasks(pos, dirs, eps_p=eps, eps_n=eps)
 
 
-def defaults_run(n: int, seed: int, repeats: int = 7) -> dict:
+def defaults_run(n: int, seed: int, repeats: int = 9) -> dict:
     """Child process: evaluate() on n FK targets with the former and today's default solver
-    settings, each compiled by one untimed call, then timed `repeats` times (median)."""
+    settings, each compiled by one untimed call, then timed `repeats` times, the two taking
+    turns (ABBA order, so a drift of the machine's speed falls on both): medians, and the
+    median of the per-round ratios."""
     import statistics
 
     import numpy as np
@@ -143,25 +147,31 @@ def defaults_run(n: int, seed: int, repeats: int = 7) -> dict:
     lib = load_library(default_library_path())
     d, tasks = fk_tasks(lib, DESIGN6, n, seed, 0.01)
     key = jax.random.PRNGKey(seed)
-    rows = {}
-    for label, cfg in (("former default", IKConfig(**OLD_DEFAULT)), ("default", DEFAULT_IK)):
+    cfgs = {"former default": IKConfig(**OLD_DEFAULT), "default": DEFAULT_IK}
+
+    def call(cfg):
         t0 = time.perf_counter()
         ev = evaluate(lib, d, tasks, key=key, ik_config=cfg, constraints="paper")
-        first = time.perf_counter() - t0
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            ev = evaluate(lib, d, tasks, key=key, ik_config=cfg, constraints="paper")
-            times.append(time.perf_counter() - t0)
-        med = statistics.median(times)
+        return time.perf_counter() - t0, ev
+
+    first = {label: call(cfg) for label, cfg in cfgs.items()}
+    times: dict[str, list[float]] = {label: [] for label in cfgs}
+    for i in range(repeats):
+        for label in list(cfgs)[:: 1 if i % 2 == 0 else -1]:
+            times[label].append(call(cfgs[label])[0])
+    rows = {}
+    for label, cfg in cfgs.items():
+        med = statistics.median(times[label])
         rows[label] = {
             "ik_config": {k: getattr(cfg, k) for k in OLD_DEFAULT},
-            "first_call_s_including_compile": first,
+            "first_call_s_including_compile": first[label][0],
             "median_s": med,
+            "times_s": times[label],
             "targets_per_s": n / med,
-            "reached_share": float(np.mean(ev.reached)),
+            "reached_share": float(np.mean(first[label][1].reached)),
         }
-    return rows
+    ratios = [a / b for a, b in zip(times["former default"], times["default"], strict=True)]
+    return {"runs": rows, "round_ratio_median": statistics.median(ratios)}
 
 
 def defaults_main(args) -> int:
@@ -170,15 +180,16 @@ def defaults_main(args) -> int:
 
     cmd = [sys.executable, __file__, "--one-defaults", str(args.targets[0]), "--seed",
            str(args.seed)]  # fmt: skip
-    rows = child_result(cmd)
-    if rows is None:
+    out = child_result(cmd)
+    if out is None:
         return 1
+    rows = out["runs"]
     old, new = rows["former default"], rows["default"]
     result = {
         "command": f"python experiments/bench_evaluate.py --defaults --targets {args.targets[0]}",
         "what": "evaluate(library, design, tasks, constraints='paper') with the former default "
-        "IKConfig and with reach.DEFAULT_IK, the same tasks and key, warm (median of 7 calls "
-        "after one compiling call), one fresh process; the paper's acceptance, under which "
+        "IKConfig and with reach.DEFAULT_IK, the same tasks and key, warm (median of 9 calls "
+        "after one compiling call, the two taking turns), one fresh process; the paper's acceptance, under which "
         "these targets are reachable (bench_feasibility.py measures the physical checks)",
         "design": list(DESIGN6),
         "targets": f"{args.targets[0]} forward-kinematics poses of random in-limit joint angles "
@@ -187,6 +198,7 @@ def defaults_main(args) -> int:
         "load_average_1_5_15": os.getloadavg(),
         "runs": rows,
         "speedup": new["targets_per_s"] / old["targets_per_s"],
+        "speedup_median_of_round_ratios": out["round_ratio_median"],
         "reached_share_change_points": 100 * (new["reached_share"] - old["reached_share"]),
     }
     out = ROOT / "experiments" / "results" / "evaluate_defaults.json"
@@ -199,7 +211,8 @@ def defaults_main(args) -> int:
         print(f"| {label}: {c['restarts']} start(s), stage 2 {c['stage2_restarts']} | "
               f"{r['first_call_s_including_compile']:.1f} | {r['median_s']:.3f} | "
               f"{r['targets_per_s']:,.0f} | {100 * r['reached_share']:.2f} % |")  # fmt: skip
-    print(f"\nspeedup {result['speedup']:.1f}x, reached share "
+    print(f"\nspeedup {result['speedup']:.1f}x (median of the rounds' ratios "
+          f"{result['speedup_median_of_round_ratios']:.1f}x), reached share "
           f"{result['reached_share_change_points']:+.2f} points")  # fmt: skip
     return 0
 
