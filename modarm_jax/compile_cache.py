@@ -157,7 +157,7 @@ def warm_up(library=None, progress: bool = True) -> dict:
     import time
     from pathlib import Path
 
-    from modarm_jax.design_search import FINAL_IK, search
+    from modarm_jax.design_search import FINAL_IK, check_lanes, search
     from modarm_jax.library import Library, default_library_path, load_library
     from modarm_jax.reach import evaluate
 
@@ -180,7 +180,8 @@ def warm_up(library=None, progress: bool = True) -> dict:
     for slots in sorted({s for s, _ in designs}):
         d = next(d for (s, _), d in sorted(designs.items()) if s == slots)
         steps.append((f"final check, {slots} slots", partial(
-            evaluate, lib, [d], tasks, ik_config=FINAL_IK, fixed_shapes=True)))  # fmt: skip
+            evaluate, lib, [d], tasks, ik_config=FINAL_IK, chunk=check_lanes(len(tasks)),
+            fixed_shapes=True)))  # fmt: skip
     done = []
     for label, step in steps:
         t = time.perf_counter()

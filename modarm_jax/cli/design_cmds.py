@@ -13,6 +13,7 @@ import numpy as np
 
 from modarm_jax.cli.library_cmds import library_from_args
 from modarm_jax.cli.options import (
+    TOP_K,
     PresetChoices,
     add_constraint_options,
     add_ik_options,
@@ -275,7 +276,9 @@ def _add_search_parser(sub) -> None:
     s.add_argument("--budget", type=int, help="distinct designs to evaluate (default per method)")
     s.add_argument("--max-modules", type=int, help="longest design (default 15; exhaustive: "
                    "the longest bound that fits the budget)")  # fmt: skip
-    s.add_argument("--top-k", type=int, default=5, help="runners-up to re-check and report")
+    s.add_argument(
+        "--top-k", type=int, default=TOP_K, help=f"runners-up to re-check and report ({TOP_K})"
+    )
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument(

@@ -12,12 +12,13 @@ from modarm_jax.host import check_int
 
 __all__: list[str] = []  # used by the command modules only
 
-# reach.DEFAULT_IK's values (the second stage's starts also of reach.WORKSPACE_IK) and
-# reach.DEFAULT_CHUNK, repeated here so that building the parser does not import JAX
-# (tests/cli/test_options.py checks they agree)
+# reach.DEFAULT_IK's values (the second stage's starts also of reach.WORKSPACE_IK),
+# reach.DEFAULT_CHUNK and design_search.TOP_K, repeated here so that building the parser does
+# not import JAX (tests/cli/test_options.py checks they agree)
 RESTARTS, STAGE2_RESTARTS, ITERATIONS = 1, 4, 96
 WORKSPACE_STAGE2_RESTARTS = 8
 CHUNK = 4096
+TOP_K = 5
 
 
 def add_ik_options(parser: argparse.ArgumentParser, stage2_restarts: int = STAGE2_RESTARTS) -> None:

@@ -7,6 +7,8 @@ from modarm_jax.design_search.driver import (
     FINAL_IK,
     METHODS,
     SEARCH_IK,
+    TOP_K,
+    check_lanes,
     search,
 )
 from modarm_jax.design_search.methods import GAConfig
@@ -35,6 +37,8 @@ __all__ = [
     "SEARCH_IK",
     "FINAL_IK",
     "BATCH_SIZES",
+    "TOP_K",
+    "check_lanes",
     "search",
     "GAConfig",
     "network_q_fn",

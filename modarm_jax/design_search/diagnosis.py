@@ -30,12 +30,13 @@ def diagnose(
     cfg: IKConfig,
     w_j: float,
     w_m: float,
+    lanes: int,
 ) -> list[TaskFailure]:
     """A TaskFailure for each failed task (by task), from the scorer's cache and exact checks
-    of the designs `cands`."""
+    of the designs `cands` (in batches of `lanes`: driver.check_lanes)."""
     out, rest = _from_search(tasks, failed, sc)
     if rest:
-        out.update(_from_exact_checks(library, cands, tasks, rest, sc, key, cfg, w_j, w_m))
+        out.update(_from_exact_checks(library, cands, tasks, rest, sc, key, cfg, w_j, w_m, lanes))
     return [out[t] for t in sorted(out)]
 
 
@@ -75,19 +76,21 @@ def _from_exact_checks(
     cfg: IKConfig,
     w_j: float,
     w_m: float,
+    lanes: int,
 ) -> dict[int, TaskFailure]:
-    """Failures of the tasks `rest` from two exact checks of `cands`: without the obstacles,
-    and without the obstacles and the tool direction."""
+    """Failures of the tasks `rest` from two exact checks of `cands` (batches of `lanes`):
+    without the obstacles, and without the obstacles and the tool direction."""
     eps_p, eps_n = np.asarray(tasks.eps_p), np.asarray(tasks.eps_n)
     sub = tree_take(tasks, np.asarray(rest))
     free = sub.replace(box_mask=np.zeros_like(np.asarray(sub.box_mask)))
     k1, k2 = program_cache.split(key)
     e_free = evaluate(
-        library, cands, free, key=k1, ik_config=cfg, w_j=w_j, w_m=w_m, fixed_shapes=True
-    )
+        library, cands, free, key=k1, ik_config=cfg, w_j=w_j, w_m=w_m, chunk=lanes,
+        fixed_shapes=True,
+    )  # fmt: skip
     e_pos = evaluate(
         library, cands, free.replace(eps_n=np.full(len(rest), 2.0)), key=k2, ik_config=cfg,
-        ik_params=IKParams(dir_weight=0.0), w_j=w_j, w_m=w_m, fixed_shapes=True,
+        ik_params=IKParams(dir_weight=0.0), w_j=w_j, w_m=w_m, chunk=lanes, fixed_shapes=True,
     )  # fmt: skip
     out = {}
     for j, t in enumerate(rest):

@@ -36,11 +36,20 @@ from modarm_jax.host import as_path, check_int, check_memory
 from modarm_jax.ik import IKConfig, with_constraints
 from modarm_jax.library import Library, load_library
 from modarm_jax.objective import NMAX, W_J, W_M
-from modarm_jax.reach import Evaluation, evaluate
+from modarm_jax.reach import DEFAULT_CHUNK, Evaluation, evaluate
 from modarm_jax.reach.evaluation import check_config, check_solver_memory, check_weights
 from modarm_jax.tasks import Tasks, load_tasks, pad_boxes, task_bucket
 
-__all__ = ["METHODS", "DEFAULT_BUDGET", "SEARCH_IK", "FINAL_IK", "BATCH_SIZES", "search"]
+__all__ = [
+    "METHODS",
+    "DEFAULT_BUDGET",
+    "SEARCH_IK",
+    "FINAL_IK",
+    "BATCH_SIZES",
+    "TOP_K",
+    "check_lanes",
+    "search",
+]
 
 METHODS = ("ga", "exhaustive", "random", "ddqn")
 DEFAULT_BUDGET = {"ga": 2000, "random": 2000, "exhaustive": 100_000, "ddqn": 500}
@@ -59,6 +68,18 @@ FINAL_IK = IKConfig(
 # search score at most a few dozen new designs at a time (64), exhaustive and random search
 # score many (1024); a batch between them runs as several calls of 64 (scorer.batch_plan)
 BATCH_SIZES = (64, 1024)
+TOP_K = 5  # runners-up the final check re-checks and reports
+CHECK_MIN_LANES = 64  # smallest lane batch of the final check and the failure diagnosis
+
+
+def check_lanes(num_tasks: int, top_k: int = TOP_K) -> int:
+    """Lanes per batch (evaluate's chunk) of the final check and the failure diagnosis: the
+    final check's top_k + 1 designs on task_bucket(num_tasks) tasks, rounded up to a power of
+    two (at least CHECK_MIN_LANES, at most reach.DEFAULT_CHUNK). The final check runs in one
+    batch, the diagnosis in batches of it: one program per task bucket, and a search on a few
+    tasks does not solve evaluate's 256 lanes (~3x faster for 8 tasks)."""
+    n = (top_k + 1) * task_bucket(num_tasks)
+    return min(DEFAULT_CHUNK, max(CHECK_MIN_LANES, 1 << (n - 1).bit_length()))
 
 
 def search(
@@ -67,7 +88,7 @@ def search(
     method: str = "ga",
     budget: int | None = None,
     key: jax.Array | int | None = None,
-    top_k: int = 5,
+    top_k: int = TOP_K,
     max_modules: int | None = None,
     w_j: float = W_J,
     w_m: float = W_M,
@@ -321,9 +342,10 @@ def _final_check(
     by that check (ties: search score, shorter, by name), and the best one's failures
     diagnosed with them plus the searched design closest to each failed task."""
     cands = [d for d, _ in ranked(sc)[: a.top_k + 1]]
+    lanes = check_lanes(len(ptasks), a.top_k)
     ev = evaluate(
         a.library, cands, ptasks, key=key, ik_config=final_config, w_j=w_j, w_m=w_m,
-        fixed_shapes=True,
+        chunk=lanes, fixed_shapes=True,
     )  # fmt: skip
     order = sorted(
         range(len(cands)),
@@ -334,7 +356,9 @@ def _final_check(
     if failed:
         closest = [min(sc.cache, key=lambda d: (sc.cache[d].pos_err[t], d)) for t in failed]  # noqa: B023
         diag = list(dict.fromkeys(cands + closest))
-        failures = diagnose(a.library, diag, ptasks, failed, sc, k_diag, final_config, w_j, w_m)
+        failures = diagnose(
+            a.library, diag, ptasks, failed, sc, k_diag, final_config, w_j, w_m, lanes
+        )
     return _Final(ev, order, cands, failures)
 
 

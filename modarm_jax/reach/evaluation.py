@@ -162,7 +162,7 @@ def evaluate(
     num_slots: padded joint slots; None picks 8 when every design has at most 8 joints, else 15
     (fewer slots: less work per iteration and a shorter compile). Shapes come from a few fixed
     buckets (slots 8 / 15, kinematics.SPHERE_BUCKETS, tasks.BOX_BUCKETS, lanes powers of two
-    from 64 to chunk; one design: its self-collision pair list, kinematics.PAIR_BUCKETS), so
+    from MIN_LANES to chunk; one design: its self-collision pair list, kinematics.PAIR_BUCKETS), so
     calls on other designs and tasks reuse the compiled programs.
     fixed_shapes: keep the full padded sphere count instead of its bucket (one program per slot
     count whatever the designs; for many small calls, e.g. every search's final check).

@@ -8,6 +8,7 @@ import argparse
 import pytest
 
 from modarm_jax.cli import options
+from modarm_jax.design_search import TOP_K
 from modarm_jax.errors import ModarmError
 from modarm_jax.reach import DEFAULT_CHUNK, DEFAULT_IK, WORKSPACE_IK
 
@@ -17,6 +18,7 @@ def test_cli_defaults_are_the_engine_defaults():
     assert options.STAGE2_RESTARTS == DEFAULT_IK.stage2_restarts
     assert options.ITERATIONS == DEFAULT_IK.iterations
     assert options.CHUNK == DEFAULT_CHUNK
+    assert options.TOP_K == TOP_K
     p = argparse.ArgumentParser()
     options.add_ik_options(p)
     assert options.ik_config_from_args(p.parse_args([])) == DEFAULT_IK

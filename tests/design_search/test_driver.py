@@ -12,10 +12,11 @@ from design_search.search_cases import EPS_N, EPS_P
 from helpers import BATCH, MAXM
 
 from modarm_jax.compiler import write_mjcf
-from modarm_jax.design_search import GAConfig, count_designs, search
+from modarm_jax.design_search import TOP_K, GAConfig, check_lanes, count_designs, search
 from modarm_jax.errors import ModarmError, TaskError
 from modarm_jax.library import load_design
-from modarm_jax.tasks import tasks_to_json
+from modarm_jax.reach import DEFAULT_CHUNK
+from modarm_jax.tasks import task_bucket, tasks_to_json
 
 
 @pytest.mark.bad_input
@@ -23,6 +24,16 @@ def test_exhaustive_refuses_a_space_larger_than_the_budget(tiny_library, tasks):
     n = count_designs(tiny_library, 8)
     with pytest.raises(ModarmError, match=f"{n} designs of up to 8 modules exceed the budget 100"):
         search(tasks, tiny_library, "exhaustive", max_modules=8, budget=100)
+
+
+def test_check_lanes_hold_the_final_check_in_one_batch_per_task_bucket():
+    for top_k in (0, 2, TOP_K, 40):
+        for n in range(1, 150):
+            lanes, need = check_lanes(n, top_k), (top_k + 1) * task_bucket(n)
+            assert lanes & (lanes - 1) == 0 and 64 <= lanes <= DEFAULT_CHUNK
+            assert lanes >= min(need, DEFAULT_CHUNK)  # the final check: one batch
+            assert lanes == 64 or lanes < 2 * need  # no more than twice its lanes
+            assert lanes == check_lanes(task_bucket(n), top_k)  # one program per task bucket
 
 
 def test_same_seed_same_result(ga, tiny_library, tasks):
