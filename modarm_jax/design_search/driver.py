@@ -72,13 +72,13 @@ TOP_K = 5  # runners-up the final check re-checks and reports
 CHECK_MIN_LANES = 64  # smallest lane batch of the final check and the failure diagnosis
 
 
-def check_lanes(num_tasks: int, top_k: int = TOP_K) -> int:
+def check_lanes(num_tasks: int, num_designs: int = TOP_K + 1) -> int:
     """Lanes per batch (evaluate's chunk) of the final check and the failure diagnosis: the
-    final check's top_k + 1 designs on task_bucket(num_tasks) tasks, rounded up to a power of
-    two (at least CHECK_MIN_LANES, at most reach.DEFAULT_CHUNK). The final check runs in one
-    batch, the diagnosis in batches of it: one program per task bucket, and a search on a few
-    tasks does not solve evaluate's 256 lanes (~3x faster for 8 tasks)."""
-    n = (top_k + 1) * task_bucket(num_tasks)
+    final check's designs (the top_k + 1 best) on task_bucket(num_tasks) tasks, rounded up to a
+    power of two (at least CHECK_MIN_LANES, at most reach.DEFAULT_CHUNK). The final check runs
+    in one batch, the diagnosis in batches of it: one program per task bucket, and a search on
+    a few tasks does not solve evaluate's 256 lanes (~3x faster for 8 tasks)."""
+    n = max(1, num_designs) * task_bucket(num_tasks)
     return min(DEFAULT_CHUNK, max(CHECK_MIN_LANES, 1 << (n - 1).bit_length()))
 
 
@@ -342,7 +342,7 @@ def _final_check(
     by that check (ties: search score, shorter, by name), and the best one's failures
     diagnosed with them plus the searched design closest to each failed task."""
     cands = [d for d, _ in ranked(sc)[: a.top_k + 1]]
-    lanes = check_lanes(len(ptasks), a.top_k)
+    lanes = check_lanes(len(ptasks), len(cands))
     ev = evaluate(
         a.library, cands, ptasks, key=key, ik_config=final_config, w_j=w_j, w_m=w_m,
         chunk=lanes, fixed_shapes=True,

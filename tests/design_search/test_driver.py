@@ -27,13 +27,14 @@ def test_exhaustive_refuses_a_space_larger_than_the_budget(tiny_library, tasks):
 
 
 def test_check_lanes_hold_the_final_check_in_one_batch_per_task_bucket():
-    for top_k in (0, 2, TOP_K, 40):
+    for designs in (1, 3, TOP_K + 1, 41, 3000):
         for n in range(1, 150):
-            lanes, need = check_lanes(n, top_k), (top_k + 1) * task_bucket(n)
+            lanes, need = check_lanes(n, designs), designs * task_bucket(n)
             assert lanes & (lanes - 1) == 0 and 64 <= lanes <= DEFAULT_CHUNK
             assert lanes >= min(need, DEFAULT_CHUNK)  # the final check: one batch
             assert lanes == 64 or lanes < 2 * need  # no more than twice its lanes
-            assert lanes == check_lanes(task_bucket(n), top_k)  # one program per task bucket
+            assert lanes == check_lanes(task_bucket(n), designs)  # one program per task bucket
+    assert check_lanes(8) == check_lanes(8, TOP_K + 1)
 
 
 def test_same_seed_same_result(ga, tiny_library, tasks):
