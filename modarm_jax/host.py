@@ -37,7 +37,14 @@ __all__ = [
     "check_output_file",
     "check_memory",
     "format_table",
+    "pow2_at_least",
 ]
+
+
+def pow2_at_least(n: int, floor: int = 1) -> int:
+    """The smallest power of two >= n (n < 1 counts as 1), at least `floor`: the batch buckets
+    that keep compiled shapes few."""
+    return max(floor, 1 << (max(int(n), 1) - 1).bit_length())
 
 
 def to_device(x: Any, dtype: Any = None) -> Any:

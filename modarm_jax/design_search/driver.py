@@ -32,7 +32,7 @@ from modarm_jax.design_search.result import Candidate, SearchResult, TaskFailure
 from modarm_jax.design_search.scorer import Scorer, make_scorer, ranked
 from modarm_jax.design_search.space import count_designs
 from modarm_jax.errors import LibraryError, ModarmError, TaskError
-from modarm_jax.host import as_path, check_int, check_memory
+from modarm_jax.host import as_path, check_int, check_memory, pow2_at_least
 from modarm_jax.ik import IKConfig, with_constraints
 from modarm_jax.library import Library, load_library
 from modarm_jax.objective import NMAX, W_J, W_M
@@ -79,7 +79,7 @@ def check_lanes(num_tasks: int, num_designs: int = TOP_K + 1) -> int:
     in one batch, the diagnosis in batches of it: one program per task bucket, and a search on
     a few tasks does not solve evaluate's 256 lanes (~3x faster for 8 tasks)."""
     n = max(1, num_designs) * task_bucket(num_tasks)
-    return min(DEFAULT_CHUNK, max(CHECK_MIN_LANES, 1 << (n - 1).bit_length()))
+    return min(DEFAULT_CHUNK, pow2_at_least(n, CHECK_MIN_LANES))
 
 
 def search(

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from modarm_jax import program_cache
-from modarm_jax.host import tree_take
+from modarm_jax.host import pow2_at_least, tree_take
 from modarm_jax.ik.collision import (
     Grid,
     free_given_centres,
@@ -429,9 +429,8 @@ def solve_failures(inputs, n: int, key, config: IKConfig, params: IKParams, max_
     of at least stage2_min_batch and at most max_batch (call c: fold_in(key, c)), so a small
     call compiles one program, not two. Otherwise one batch of n padded to a power of two (at
     least stage2_min_batch) runs stage2_restarts x stage2_iterations."""
-    pow2 = lambda m: max(config.stage2_min_batch, 1 << int(np.ceil(np.log2(max(m, 1)))))  # noqa: E731
     if config.stage2_iterations != config.iterations or config.stage2_restarts % config.restarts:
-        m = pow2(n)
+        m = pow2_at_least(n, config.stage2_min_batch)
         ch, tp, td, bx, pay = inputs(np.concatenate([np.arange(n), np.zeros(m - n, np.int64)]))
         cfg2 = dataclasses.replace(
             config, restarts=config.stage2_restarts, iterations=config.stage2_iterations
@@ -439,7 +438,7 @@ def solve_failures(inputs, n: int, key, config: IKConfig, params: IKParams, max_
         return tree_take(solve_on_host(ch, tp, td, key, bx, cfg2, params, pay), slice(0, n))
     k = config.stage2_restarts // config.restarts
     lanes = np.repeat(np.arange(n), k)
-    B = min(max_batch, pow2(lanes.size))
+    B = min(max_batch, pow2_at_least(lanes.size, config.stage2_min_batch))
     parts = []
     for c, s in enumerate(range(0, lanes.size, B)):
         idx = lanes[s : s + B]

@@ -23,6 +23,7 @@ from modarm_jax.host import (
     check_memory,
     check_number,
     check_numbers,
+    pow2_at_least,
     tree_take,
 )
 from modarm_jax.ik import (
@@ -112,7 +113,7 @@ MIN_LANES = 256  # smallest lane batch: a check of a few designs on up to 64 tas
 def _bucket(n: int, chunk: int) -> int:
     """Pad batch sizes to powers of two (>= MIN_LANES, <= chunk) so repeated calls reuse
     compilations."""
-    return min(chunk, max(MIN_LANES, 1 << int(np.ceil(np.log2(max(n, 1))))))
+    return min(chunk, pow2_at_least(n, MIN_LANES))
 
 
 _CHAINS: collections.OrderedDict = collections.OrderedDict()  # LRU of compiled chains

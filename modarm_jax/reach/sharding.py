@@ -15,7 +15,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from modarm_jax.errors import WorkspaceError
-from modarm_jax.host import check_int
+from modarm_jax.host import check_int, pow2_at_least
 from modarm_jax.ik import Boxes, IKConfig, solve
 
 __all__ = ["DEFAULT_CHUNK"]
@@ -49,14 +49,10 @@ def select_devices(devices) -> tuple:
     return out
 
 
-def _pow2_at_least(n: int, floor: int = 1) -> int:
-    return max(floor, 1 << max(0, int(np.ceil(np.log2(max(n, 1))))))
-
-
 def stage_batch(n: int, floor: int, chunk_lanes: int, num_devices: int) -> int:
     """Lanes of a stage's chunk for n targets: the power of two >= n (at least floor) rounded up
     to a multiple of the device count, at most chunk_lanes (itself such a multiple)."""
-    return min(chunk_lanes, -(-_pow2_at_least(n, floor) // num_devices) * num_devices)
+    return min(chunk_lanes, -(-pow2_at_least(n, floor) // num_devices) * num_devices)
 
 
 @functools.lru_cache(maxsize=16)
