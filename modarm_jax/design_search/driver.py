@@ -77,8 +77,8 @@ def check_lanes(num_tasks: int, num_designs: int = TOP_K + 1) -> int:
     final check's designs (the top_k + 1 best) on task_bucket(num_tasks) tasks, rounded up to a
     power of two (at least CHECK_MIN_LANES, at most reach.DEFAULT_CHUNK). The final check runs
     in one batch, the diagnosis in batches of it: one program per task bucket, and a search on
-    a few tasks does not solve evaluate's 256 lanes (~3x faster for 8 tasks)."""
-    n = max(1, num_designs) * task_bucket(num_tasks)
+    a few tasks does not solve evaluate's 256 lanes (each check ~3x faster at 64 lanes)."""
+    n = num_designs * task_bucket(num_tasks)
     return min(DEFAULT_CHUNK, pow2_at_least(n, CHECK_MIN_LANES))
 
 
