@@ -5,7 +5,9 @@ from modarm_jax.ik.collision import (
     collides,
     grid_collides,
     lane_collision_free,
+    lanes_centres,
     lanes_floor_free,
+    lanes_frames,
     lanes_sphere_centres,
 )
 from modarm_jax.ik.config import (
@@ -40,7 +42,9 @@ __all__ = [
     "Grid",
     "grid_collides",
     "lane_collision_free",
+    "lanes_centres",
     "lanes_floor_free",
+    "lanes_frames",
     "lanes_sphere_centres",
     "IKConfig",
     "IKParams",

@@ -18,6 +18,7 @@ __all__ = [
     "Grid",
     "grid_collides",
     "lane_collision_free",
+    "lanes_centres",
     "lanes_floor_free",
     "lanes_frames",
     "lanes_last",
@@ -131,14 +132,30 @@ def lanes_sphere_centres(chain: Chain, P: jax.Array, q_lanes: jax.Array) -> jax.
     )  # fmt: skip
 
 
-def lanes_floor_free(chain: Chain, P: jax.Array, q_lanes: jax.Array) -> jax.Array:
+def lanes_floor_free(
+    chain: Chain, P: jax.Array, q_lanes: jax.Array, X: jax.Array | None = None
+) -> jax.Array:
     """[C, B] flags: no sphere moved by a joint (frame >= 1) with its centre below z = 0, for
-    joint values q_lanes [C, B, S] of one shared chain (sphere arrays [P]). Lanes stay the last
-    axis and each sphere's frame is one row gather (lanes_points), ~3x faster on CPU than the
-    per-lane centres of lanes_sphere_centres."""
-    z = lanes_points(chain.sphere_pos, chain.sphere_slot, lanes_frames(P, q_lanes))[2]
+    joint values q_lanes [C, B, S] of one shared chain (sphere arrays [P]), or from its sphere
+    centres X [3, P, C, B] (lanes_centres) when given. Lanes stay the last axis and each
+    sphere's frame is one row gather (lanes_points), ~3x faster on CPU than the per-lane centres
+    of lanes_sphere_centres."""
+    if X is None:
+        z = lanes_points(chain.sphere_pos, chain.sphere_slot, lanes_frames(P, q_lanes))[2]
+    else:
+        z = X[2]
     moving = ((chain.sphere_slot > 0) & (chain.sphere_radius > 0))[:, None, None]
     return ~jnp.any(moving & (z < 0.0), axis=0)
+
+
+def lanes_centres(chain: Chain, Fr: jax.Array) -> jax.Array:
+    """The sphere centres [3, P, C, B] [m] of one shared chain (sphere arrays [P]) at the
+    lanes' frames Fr [S+1, 12, C, B], computed once and kept in memory (an optimisation
+    barrier) for the checks that read them: left to XLA, the centres are fused into every
+    consumer, and the self-collision test then recomputes two centres per pair (~6x slower)."""
+    return jax.lax.optimization_barrier(
+        jnp.stack(lanes_points(chain.sphere_pos, chain.sphere_slot, Fr))
+    )
 
 
 def lanes_last(x: jax.Array, lead: int) -> jax.Array:

@@ -21,6 +21,7 @@ from modarm_jax.host import pow2_at_least, tree_take
 from modarm_jax.ik.collision import (
     Grid,
     free_given_centres,
+    lanes_centres,
     lanes_floor_free,
     lanes_frames,
     lanes_sphere_centres,
@@ -132,14 +133,18 @@ def _lanes_feasible(chain, P, lanes, boxes, config: IKConfig, params: IKParams, 
     collision-free and within the torques get the self-collision check (True elsewhere)."""
     q_lanes, pos_err, dir_err, within = lanes[:4]
     R, B = q_lanes.shape[:2]
-    free = _lanes_free(chain, P, q_lanes, boxes, config.floor)
-    Fr = lanes_frames(P, q_lanes) if config.self_collision and config.torques else None
+    Fr = lanes_frames(P, q_lanes) if config.self_collision or config.torques else None
+    # one shared chain's sphere centres, computed once for its self-collision and floor checks
+    X = None
+    if config.self_collision and config.self_check_misses and chain.sphere_radius.ndim == 1:
+        X = lanes_centres(chain, Fr)
+    free = _lanes_free(chain, P, q_lanes, boxes, config.floor, X)
     ratio = jnp.zeros((R, B), jnp.float32)
     if config.torques:
         ratio = lanes_torque_ratio(chain, P, q_lanes, payload, Fr)
     self_free = jnp.ones((R, B), bool)
     if config.self_collision and config.self_check_misses:
-        self_free = lanes_self_free(chain, P, q_lanes, params.self_margin, Fr)
+        self_free = lanes_self_free(chain, P, q_lanes, params.self_margin, Fr, X)
     elif config.self_collision:
         met = (pos_err <= params.eps_p) & (dir_err <= params.eps_n) & within
         need = met & free & (ratio <= 1.0)
@@ -295,10 +300,16 @@ def _collision_candidates(lanes: tuple, C: int, params: IKParams) -> tuple:
 
 
 def _lanes_free(
-    chain: Chain, P: jax.Array, q_lanes: jax.Array, boxes: Boxes | Grid | None, floor: bool
+    chain: Chain,
+    P: jax.Array,
+    q_lanes: jax.Array,
+    boxes: Boxes | Grid | None,
+    floor: bool,
+    X: jax.Array | None = None,
 ) -> jax.Array:
     """Collision-free flags [R, B] of the lanes q_lanes [R, B, S] (obstacles and floor). A box
-    set whose every box is padding (tasks without obstacles) gets the floor check only."""
+    set whose every box is padding (tasks without obstacles) gets the floor check only, from
+    the sphere centres X [3, P, R, B] of a shared chain when given (lanes_centres)."""
     R, B = q_lanes.shape[:2]
     chain_axis = 0 if chain.lower.ndim == 2 else None
 
@@ -320,7 +331,7 @@ def _lanes_free(
     def floor_only(_=None):
         if not floor:
             return jnp.ones((R, B), bool)
-        return lanes_floor_free(chain, P, q_lanes) if chain_axis is None else checked(None)
+        return lanes_floor_free(chain, P, q_lanes, X) if chain_axis is None else checked(None)
 
     if boxes is None:
         return floor_only()

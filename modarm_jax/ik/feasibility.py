@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from modarm_jax.host import tree_take
-from modarm_jax.ik.collision import lanes_frames, lanes_last, lanes_points
+from modarm_jax.ik.collision import lanes_centres, lanes_frames, lanes_last, lanes_points
 from modarm_jax.kinematics import Chain, pair_rule
 
 __all__ = [
@@ -37,25 +37,35 @@ GRAVITY = 9.81  # [m/s^2], along -z
 
 
 def lanes_self_free(
-    chain: Chain, P: jax.Array, q_lanes: jax.Array, margin, Fr: jax.Array | None = None
+    chain: Chain,
+    P: jax.Array,
+    q_lanes: jax.Array,
+    margin,
+    Fr: jax.Array | None = None,
+    X: jax.Array | None = None,
 ) -> jax.Array:
     """[C, B] flags: no checked pair of spheres (see the module docstring) closer than
-    r_a + r_b + margin [m]. A chain with a pair list (kinematics.with_self_pairs; shared [K, 2]
-    or one per target [B, K, 2]) tests its pairs, _PAIR_CHUNK at a time; otherwise all pairs
-    (a, a + s mod P) for s = 1 .. P/2, one shift per loop step. Either way the program stays
-    small whatever P."""
+    r_a + r_b + margin [m]. Fr: the lanes' frames, and for a shared chain X: its sphere
+    centres (lanes_centres), when the caller has them. A chain with a pair list
+    (kinematics.with_self_pairs; shared [K, 2] or one per target [B, K, 2]) tests its pairs;
+    otherwise all pairs (a, a + s mod P) for s = 1 .. P/2, one shift per loop step. Either way
+    the program stays small whatever P."""
     C, B = q_lanes.shape[:2]
     slot = chain.sphere_slot
-    Fr = lanes_frames(P, q_lanes) if Fr is None else Fr
-    zero = jnp.zeros((1, B if slot.ndim == 2 else 1, q_lanes.shape[-1]), Fr.dtype)
+    Fr = lanes_frames(P, q_lanes) if Fr is None and X is None else Fr
+    zero = jnp.zeros((1, B if slot.ndim == 2 else 1, q_lanes.shape[-1]), q_lanes.dtype)
     x0, y0, z0 = lanes_points(chain.sphere_pos, slot, lanes_frames(P, zero))  # zero pose
     r = lanes_last(chain.sphere_radius, 1)  # [P, 1, B|1]
     rad = r + 0.5 * margin
-    if chain.sphere_pairs is not None and slot.ndim == 1:
-        return ~_listed_hits_tiled(chain, Fr, (x0, y0, z0), rad)
-    x, y, z = lanes_points(chain.sphere_pos, slot, Fr)  # [P, C, B]
-    if chain.sphere_pairs is not None:
-        return ~_lane_listed_hits(chain.sphere_pairs, (x, y, z), rad)
+    if slot.ndim == 1:
+        X = lanes_centres(chain, Fr) if X is None else X
+        if chain.sphere_pairs is not None:
+            return ~_listed_hits(chain.sphere_pairs, X, (x0, y0, z0), rad)
+        x, y, z = X[0], X[1], X[2]
+    else:
+        x, y, z = lanes_points(chain.sphere_pos, slot, Fr)  # [P, C, B]
+        if chain.sphere_pairs is not None:
+            return ~_lane_listed_hits(chain.sphere_pairs, (x, y, z), rad)
     mod = lanes_last(chain.sphere_module, 1)
     slot = lanes_last(slot, 1)
     n = x.shape[0]
@@ -154,46 +164,26 @@ def _where_tiles(need: jax.Array, tile: int, tile_fn, init):
 
 
 _NEED_TILE = 64  # lanes per step of a `_where` check with one chain per target
-_PAIR_CHUNK = 512  # listed pairs tested per loop step
-# lanes per pass over a shared chain's pair list (their sphere centres stay in cache), and per
-# step of its `_where` checks
-_LANE_TILE = 512
+_PAIR_CHUNK = 512  # listed pairs tested per loop step of one pair list per target
+_LANE_TILE = 512  # lanes per step of a shared chain's `_where` checks
 
 
-def _listed_hits_tiled(chain: Chain, Fr: jax.Array, at_zero: tuple, rad: jax.Array):
-    """_listed_hits over tiles of _LANE_TILE lanes (a lax.map over the tiles, each computing
-    its sphere centres from its frames): one pass over all lanes reads every listed pair's
-    centres from memory, ~1.4x slower on CPU."""
-    C, B = Fr.shape[2:]
-    tile = _LANE_TILE if B % _LANE_TILE == 0 else B
-    tiles = jnp.moveaxis(Fr.reshape(*Fr.shape[:3], B // tile, tile), 3, 0)  # [n, S+1, 12, C, t]
-
-    def one(Fr_tile):
-        at_q = lanes_points(chain.sphere_pos, chain.sphere_slot, Fr_tile)
-        return _listed_hits(chain.sphere_pairs, at_q, at_zero, rad)
-
-    return jnp.moveaxis(jax.lax.map(one, tiles), 0, 1).reshape(C, B)
-
-
-def _listed_hits(pairs: jax.Array, at_q: tuple, at_zero: tuple, rad: jax.Array) -> jax.Array:
+def _listed_hits(pairs: jax.Array, X: jax.Array, at_zero: tuple, rad: jax.Array) -> jax.Array:
     """[C, B]: any listed pair (a, b) (pairs [K, 2]; (0, 0) pads) of one shared chain's spheres
-    (centres at_q: three [P, C, B], at_zero: three [P, 1, 1]; radii rad [P, 1, 1]) apart in the
-    zero pose and closer than their radii at q."""
-    x, y, z = at_q
-    C, B = x.shape[1:]
-    chunk = min(_PAIR_CHUNK, pairs.shape[0])
+    (centres X [3, P, C, B], lanes_centres; at_zero: three [P, 1, 1]; radii rad [P, 1, 1])
+    apart in the zero pose and closer than their radii at the lanes' joint values. Every pair
+    of every lane is tested in one reduction (pairs x lanes, lanes contiguous) that XLA splits
+    over the CPU's threads: ~1.5x faster on 2 cores than a loop over tiles of 512 lanes and
+    chunks of 512 pairs, which ran on one thread."""
+    C, B = X.shape[2:]
+    X = X.reshape(3, X.shape[1], C * B)
     pairs = jnp.asarray(pairs, jnp.int32)
-
-    def block(i, hit):
-        ab = jax.lax.dynamic_slice_in_dim(pairs, i * chunk, chunk, 0)
-        a, b = ab[:, 0], ab[:, 1]
-        reach2 = (rad[a] + rad[b]) ** 2  # [chunk, 1, 1]
-        d0 = sum((f[a] - f[b]) ** 2 for f in at_zero)
-        live = (a != b)[:, None, None] & (d0 >= reach2)
-        d2 = sum((f[a] - f[b]) ** 2 for f in at_q)
-        return hit | jnp.any(live & (d2 < reach2), axis=0)
-
-    return jax.lax.fori_loop(0, pairs.shape[0] // chunk, block, jnp.zeros((C, B), bool))
+    a, b = pairs[:, 0], pairs[:, 1]
+    reach2 = (rad[a] + rad[b]).reshape(-1) ** 2  # [K]
+    d0 = sum((f[a] - f[b]) ** 2 for f in at_zero).reshape(-1)
+    r2 = jnp.where((a != b) & (d0 >= reach2), reach2, -1.0)  # pads, touching at q = 0: never
+    d2 = sum((X[i][a] - X[i][b]) ** 2 for i in range(3))  # [K, C * B]
+    return jnp.any(d2 < r2[:, None], axis=0).reshape(C, B)
 
 
 def _lane_listed_hits(pairs: jax.Array, at_q: tuple, rad: jax.Array) -> jax.Array:

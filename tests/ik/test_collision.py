@@ -12,7 +12,9 @@ from modarm_jax.ik import (
     Boxes,
     IKConfig,
     as_f32_chain,
+    lanes_centres,
     lanes_floor_free,
+    lanes_frames,
     lanes_sphere_centres,
     pack_chain,
     solve,
@@ -76,8 +78,9 @@ def test_lane_sphere_centres_match_the_readable_kinematics(library):
 
 
 def test_floor_check_of_a_shared_chain_matches_the_sphere_centres(library):
-    """lanes_floor_free (lanes-last frames, the solver's path when no box is active) flags the
-    same lanes as the per-lane sphere centres: some sphere moved by a joint below z = 0."""
+    """lanes_floor_free (lanes-last frames, the solver's path when no box is active), from its
+    own frames and from the centres the self-collision check shares (lanes_centres), flags
+    the same lanes as the per-lane sphere centres: some sphere moved by a joint below z = 0."""
     names = ["base_pedestal", "shoulder", "bend_90", "elbow", "link_350", "wrist", "gripper"]
     ch = as_f32_chain(compile_chain(library.design(names), num_slots=8))
     q = jnp.asarray(np.random.default_rng(1).uniform(-3, 3, (2, 64, 8)), jnp.float32)
@@ -85,10 +88,13 @@ def test_floor_check_of_a_shared_chain_matches_the_sphere_centres(library):
     def both(c, q):
         ct = lanes_sphere_centres(c, pack_chain(c), q)  # [C, B, P, 3]
         moving = (c.sphere_slot > 0) & (c.sphere_radius > 0)
-        return lanes_floor_free(c, pack_chain(c), q), ~jnp.any(moving & (ct[..., 2] < 0), -1)
+        X = lanes_centres(c, lanes_frames(pack_chain(c), q))
+        ref = ~jnp.any(moving & (ct[..., 2] < 0), -1)
+        return lanes_floor_free(c, pack_chain(c), q), lanes_floor_free(c, None, q, X), ref
 
-    fast, ref = jax.jit(both)(ch, q)
+    fast, shared, ref = jax.jit(both)(ch, q)
     np.testing.assert_array_equal(fast, ref)
+    np.testing.assert_array_equal(shared, ref)
     assert 0 < np.mean(fast) < 1  # both kinds of lanes occur
 
 

@@ -99,21 +99,6 @@ def test_pair_list_pads_to_a_bucket_or_leaves_the_check_to_all_pairs(chains, mon
     assert with_self_pairs(c).sphere_pairs is None
 
 
-def test_lane_tiles_flag_what_one_pass_flags(chains, monkeypatch):
-    """The listed check runs over tiles of lanes: four tiles of 128 lanes give the flags of
-    one pass over 512."""
-    from modarm_jax.ik import feasibility
-
-    c = as_f32_chain(with_self_pairs(chains[0]))
-    q = np.random.default_rng(2).uniform(-np.pi, np.pi, (1, 512, SLOTS)) * np.asarray(c.active)
-    q = jnp.asarray(q, jnp.float32)
-    one_pass = np.asarray(_self_free(c, q, 0.0))
-    monkeypatch.setattr(feasibility, "_LANE_TILE", 128)
-    tiled = jax.jit(lambda c, q: lanes_self_free(c, pack_chain(c), q, 0.0))
-    np.testing.assert_array_equal(np.asarray(tiled(c, q)), one_pass)
-    assert 0 < (~one_pass).sum() < one_pass.size  # both kinds of pose are in the comparison
-
-
 @pytest.mark.parametrize("margin", [0.0, 0.03])
 def test_per_target_lists_flag_what_all_pairs_flag(chains, margin):
     """One chain and pair list per target (a multi-design evaluate): the lanes cycle through
