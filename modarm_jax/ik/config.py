@@ -37,7 +37,9 @@ class IKConfig:
     that meet the tolerances inside the limits but self-collide or overload a joint, so that a
     start that lands on an infeasible solution tries again within the same iterations (each
     such round checks only the lanes not cleared by an earlier one; 0, or reseed_every 0:
-    never).
+    never). With every lane a collision candidate, a start that passes the checks at such a
+    round within ik.driver.SETTLE (a tenth) of both tolerances is settled: reported with that
+    q and its errors, without the remaining iterations' polish, and not checked again.
     """
 
     iterations: int = 96

@@ -57,6 +57,10 @@ __all__ = [
     "stage2_improves",
 ]
 
+# at a physical re-seed checkpoint, a start that passes the physical checks within this share of
+# both tolerances is settled: reported with that q (no further polish) and not checked again
+SETTLE = 0.1
+
 
 def solve(
     chain: Chain,
@@ -259,25 +263,54 @@ def _iterate(P, T, u0, config: IKConfig, params: IKParams, physical=None, final_
     per = max(1, rounds // (config.physical_reseeds + 1))  # rounds between the checkpoints
 
     def checkpoint(rnd, carry):
-        """Restart the valid lanes that are physically infeasible (`cleared` lanes passed an
-        earlier checkpoint and are not checked again); in the last round, check every lane."""
-        Q, pe2, dir_err, within, cleared, _, _ = carry
+        """Restart the valid lanes that are physically infeasible; keep the feasible ones that
+        meet SETTLE of the tolerances as they are (`settled`: reported with this q, its errors
+        and its checks). Lanes that passed an earlier checkpoint (`cleared`) are not checked
+        again, except, in the last round, every lane not settled."""
+        Q, pe2, dir_err, within, cleared, free, ratio, settled, Qs, pe2s, dirs = carry
         ok = (pe2 <= params.eps_p * params.eps_p) & (dir_err <= params.eps_n) & (within > 0.5)
         last = rnd == rounds
-        free, ratio = physical(jnp.moveaxis(Q, 0, -1), (ok & ~cleared) | last)
-        bad = ok & ~cleared & ~(free & (ratio <= 1.0)) & ~last
+        need = (ok & ~cleared) | (last & ~settled)
+        free_n, ratio_n = physical(jnp.moveaxis(Q, 0, -1), need)
+        free, ratio = jnp.where(need, free_n, free), jnp.where(need, ratio_n, ratio)
+        fresh = ok & ~cleared & ~last
+        feasible = free & (ratio <= 1.0)
+        bad = fresh & ~feasible
+        tight = (pe2 <= (SETTLE * params.eps_p) ** 2) & (dir_err <= SETTLE * params.eps_n)
+        settle = fresh & feasible & tight & final_checks
+        Qs, pe2s, dirs = (
+            jnp.where(settle, a, b) for a, b in ((Q, Qs), (pe2, pe2s), (dir_err, dirs))
+        )
         u = tuple(u0[k] for k in range(S))
         q = tuple(Q[k] for k in range(S))
         q = reseed_where(q, unpack_chain(P, S), u, rnd.astype(jnp.float32) - 0.5, bad)
-        return (jnp.stack(q), pe2, dir_err, within, (ok & ~bad) | cleared, free, ratio)
+        cleared = (ok & ~bad) | cleared
+        return (
+            jnp.stack(q),
+            pe2,
+            dir_err,
+            within,
+            cleared,
+            free,
+            ratio,
+            settled | settle,
+            Qs,
+            pe2s,
+            dirs,
+        )
 
     zeros = jnp.zeros((R, B), jnp.float32)
     carry = (Q, zeros, zeros, zeros)
     if physical is not None:
-        carry = (*carry, zeros > 1, zeros < 1, zeros)
+        carry = (*carry, zeros > 1, zeros < 1, zeros, zeros > 1, Q, zeros, zeros)
     out = jax.lax.fori_loop(0, rounds, round_body, carry)
     Q, pe2, dir_err, within = out[:4]
-    checks = out[5:] if final_checks else None
+    if physical is not None and final_checks:  # the settled lanes as they were settled
+        settled, Qs, pe2s, dirs = out[7:]
+        Q = jnp.where(settled, Qs, Q)
+        pe2, dir_err = jnp.where(settled, pe2s, pe2), jnp.where(settled, dirs, dir_err)
+        within = jnp.where(settled, 1.0, within)
+    checks = out[5:7] if final_checks else None
     return jnp.moveaxis(Q, 0, -1), pe2, dir_err, within > 0.5, checks  # q_lanes [R, B, S]
 
 
