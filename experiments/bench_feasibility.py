@@ -2,7 +2,8 @@
 with the paper's acceptance, in one process:
 
 1. the IK benchmark path: `evaluate` of a 6-joint design on 8192 forward-kinematics targets
-   (no obstacles), warm, median of 5 calls: targets/s and reached share per acceptance;
+   (no obstacles), warm, median of 15 calls, the two acceptances taking turns: targets/s,
+   reached share and cost per acceptance;
 2. the search's scorer: one `reach_batch` call of 64 random designs on the demo tasks, warm,
    median of 5: ms per call, and the first call (trace and compile, no caches);
 3. Table 5 groups (experiments/paper_table5.py's generator: one target, up to 5 obstacle
@@ -95,9 +96,10 @@ def feasible_fk_tasks(lib, names, n: int, seed: int, eps: float):
     return fk_tasks(lib, names, n, seed, eps, accept)
 
 
-def ik_path(lib, n: int = 8192, repeats: int = 7) -> dict:
+def ik_path(lib, n: int = 8192, repeats: int = 15) -> dict:
     """evaluate() on n FK targets of DESIGN6 under each acceptance, the two timed alternately
-    (median of `repeats` warm calls): with the default solver on targets from random poses
+    (median of `repeats` warm calls, the two taking turns in ABBA order; the cost also as the
+    median of the rounds' ratios): with the default solver on targets from random poses
     (most of them self-collide or overload a joint, so the second stage re-solves them), with
     the default solver on targets from physically feasible poses, and with the first stage
     alone, without its mid-solve physical re-seeds, on the random poses' targets (the same work
@@ -131,15 +133,17 @@ def ik_path(lib, n: int = 8192, repeats: int = 7) -> dict:
                     ev.self_collision_free[met].mean()
                 )
                 rows[c]["torque_ok_share_of_met"] = float(ev.torque_ok[met].mean())
-        for _ in range(repeats):
-            for c in ACCEPTANCE:
+        for i in range(repeats):  # ABBA: a drift of the machine's speed falls on both
+            for c in ACCEPTANCE[:: 1 if i % 2 == 0 else -1]:
                 times[c].append(_median_s(lambda c=c: call(c), 1))
         for c in ACCEPTANCE:
             med = statistics.median(times[c])
-            rows[c] |= {"median_s": med, "targets_per_s": n / med}
+            rows[c] |= {"median_s": med, "targets_per_s": n / med, "times_s": times[c]}
         rows["throughput_cost"] = (
             1 - rows["physical"]["targets_per_s"] / rows["paper"]["targets_per_s"]
         )
+        ratios = [b / a for a, b in zip(times["paper"], times["physical"], strict=True)]
+        rows["throughput_cost_median_of_round_ratios"] = 1 - 1 / statistics.median(ratios)
         out[label] = rows
     return out
 
@@ -267,7 +271,8 @@ def _print_tables(result: dict) -> None:
     for label, r in (ik or {}).items():
         print(f"| evaluate ({label}), 8192 FK targets [targets/s] | "
               f"{r['paper']['targets_per_s']:,.0f} | {r['physical']['targets_per_s']:,.0f} | "
-              f"{100 * r['throughput_cost']:.0f}% |")  # fmt: skip
+              f"{100 * r['throughput_cost']:.0f}% (rounds: "
+              f"{100 * r['throughput_cost_median_of_round_ratios']:.0f}%) |")  # fmt: skip
         print(f"| evaluate ({label}) reached share | {100 * r['paper']['reached_share']:.1f}% | "
               f"{100 * r['physical']['reached_share']:.1f}% | |")  # fmt: skip
     if sc:
