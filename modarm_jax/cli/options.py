@@ -15,7 +15,7 @@ __all__: list[str] = []  # used by the command modules only
 # reach.DEFAULT_IK's values (the second stage's starts also of reach.WORKSPACE_IK),
 # reach.DEFAULT_CHUNK and design_search.TOP_K, repeated here so that building the parser does
 # not import JAX (tests/cli/test_options.py checks they agree)
-RESTARTS, STAGE2_RESTARTS, ITERATIONS = 1, 4, 96
+RESTARTS, STAGE2_RESTARTS, ITERATIONS = 1, 3, 96
 WORKSPACE_STAGE2_RESTARTS = 8
 CHUNK = 4096
 TOP_K = 5
@@ -27,8 +27,8 @@ def add_ik_options(parser: argparse.ArgumentParser, stage2_restarts: int = STAGE
     parser.add_argument("--restarts", type=int, default=RESTARTS,
                         help=f"IK starts per target in the first stage ({RESTARTS})")  # fmt: skip
     parser.add_argument("--stage2-restarts", type=int, default=stage2_restarts, metavar="N",
-                        help="IK starts per target the first stage missed, in the second "
-                        f"stage ({stage2_restarts}; 0: no second stage)")  # fmt: skip
+                        help="IK starts (at least) per target the first stage missed, in the "
+                        f"second stage ({stage2_restarts}; 0: no second stage)")  # fmt: skip
     parser.add_argument("--iterations", type=int, default=ITERATIONS,
                         help=f"DLS iterations per start in the first stage ({ITERATIONS})")  # fmt: skip
     add_constraint_options(parser)

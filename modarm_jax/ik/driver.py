@@ -467,12 +467,14 @@ def solve_failures(inputs, n: int, key, config: IKConfig, params: IKParams, max_
     rows.
 
     When stage2_iterations equals iterations and stage2_restarts is a multiple of restarts, it
-    runs on the first stage's program: each target becomes stage2_restarts / restarts lanes
-    (per target the first reached lane, else the smallest error, preferring lanes inside the
-    limits and feasible, as `solve` picks among restarts), in batches of a power of two
-    of at least stage2_min_batch and at most max_batch (call c: fold_in(key, c)), so a small
-    call compiles one program, not two. Otherwise one batch of n padded to a power of two (at
-    least stage2_min_batch) runs stage2_restarts x stage2_iterations."""
+    runs on the first stage's program, so a small call compiles one program, not two: each
+    target becomes at least k = stage2_restarts / restarts lanes, in batches of a power of two
+    of at least stage2_min_batch and at most max_batch (call c: fold_in(key, c)); the lanes
+    the batches hold beyond n k go to the targets in turn (lane j solves target j mod n), so
+    that none is padding. Per target the first reached lane is kept, else the smallest error,
+    preferring lanes inside the limits and feasible, as `solve` picks among restarts.
+    Otherwise one batch of n padded to a power of two (at least stage2_min_batch) runs
+    stage2_restarts x stage2_iterations."""
     if config.stage2_iterations != config.iterations or config.stage2_restarts % config.restarts:
         m = pow2_at_least(n, config.stage2_min_batch)
         ch, tp, td, bx, pay = inputs(np.concatenate([np.arange(n), np.zeros(m - n, np.int64)]))
@@ -481,17 +483,20 @@ def solve_failures(inputs, n: int, key, config: IKConfig, params: IKParams, max_
         )
         return tree_take(solve_on_host(ch, tp, td, key, bx, cfg2, params, pay), slice(0, n))
     k = config.stage2_restarts // config.restarts
-    lanes = np.repeat(np.arange(n), k)
-    B = min(max_batch, pow2_at_least(lanes.size, config.stage2_min_batch))
+    B = min(max_batch, pow2_at_least(n * k, config.stage2_min_batch))
+    lanes = np.arange(-(-n * k // B) * B) % n  # lane j: target j mod n, every lane in use
     parts = []
     for c, s in enumerate(range(0, lanes.size, B)):
-        idx = lanes[s : s + B]
-        ch, tp, td, bx, pay = inputs(np.concatenate([idx, np.full(B - idx.size, idx[0])]))
+        ch, tp, td, bx, pay = inputs(lanes[s : s + B])
         r = solve_on_host(ch, tp, td, program_cache.fold_in(key, c), bx, config, params, pay)
-        parts.append(tree_take(r, slice(0, idx.size)))
-    res = jax.tree.map(lambda *xs: np.concatenate(xs).reshape(n, k, *xs[0].shape[1:]), *parts)
+        parts.append(r)
+    res = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
     err = np.maximum(res.pos_err / params.eps_p, res.dir_err / params.eps_n)
     feasible = res.collision_free & res.self_collision_free & (res.torque_ratio <= 1.0)
     penalty = np.where(res.within_limits & feasible, 0.0, 1e6)
-    best = np.argmin(np.where(res.reached, -1.0, err + penalty), axis=1)
-    return jax.tree.map(lambda x: x[np.arange(n), best], res)
+    score = np.where(res.reached, -1.0, err + penalty)
+    # per target its lanes in order (j = round * n + target): the first reached, else the best
+    rounds = np.full((-(-lanes.size // n) * n,), np.inf)
+    rounds[: lanes.size] = score
+    best = np.argmin(rounds.reshape(-1, n), axis=0) * n + np.arange(n)
+    return jax.tree.map(lambda x: x[best], res)

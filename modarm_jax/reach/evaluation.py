@@ -52,11 +52,12 @@ __all__ = ["DEFAULT_IK", "Evaluation", "evaluate", "cached_chain", "check_weight
 
 # The default solver of evaluate and `modarm check`: one re-seeded start per target (which
 # also restarts when it lands on a physically infeasible solution: IKConfig.physical_reseeds),
-# then 4 starts for the failures only (ik.solve_two_stage), with the first stage's iterations
+# then at least 3 starts for the failures only (ik.solve_two_stage; more where the second
+# stage's power-of-two batch has room: ik.solve_failures), with the first stage's iterations
 # so the second stage runs on the first stage's program (one compile per call, not two). On
 # forward-kinematics targets it reaches the share 8 starts for every target reach, at several
 # times the targets/s (experiments/bench_evaluate.py --defaults).
-DEFAULT_IK = IKConfig(stage2_restarts=4, stage2_iterations=IKConfig().iterations)
+DEFAULT_IK = IKConfig(stage2_restarts=3, stage2_iterations=IKConfig().iterations)
 
 
 @dataclasses.dataclass
@@ -154,7 +155,8 @@ def evaluate(
 ) -> Evaluation:
     """Evaluate designs (Design, names, or a list of them) on tasks with the batched IK.
 
-    ik_config: the solver (default DEFAULT_IK: one start per target, then 8 for the failures).
+    ik_config: the solver (default DEFAULT_IK: one start per target, then 3 or more for the
+    failures).
     constraints: "physical" (no self-collision, static joint torques with the task's payload
     within the efforts; DEFAULT_IK's) or "paper" (the paper's acceptance); None: as ik_config
     says.

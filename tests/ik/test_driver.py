@@ -93,3 +93,46 @@ def test_singular_and_zero_joint_chains_never_nan(chain15):
     assert np.all(np.asarray(r.q) == 0.0)
     assert np.all(np.asarray(r.reached)[: B // 2]) and not np.any(np.asarray(r.reached)[B // 2 :])
     assert np.all(np.isfinite(np.asarray(r.pos_err)))
+
+
+@pytest.mark.parametrize(("n", "k", "max_batch"), [(5, 3, 16), (40, 2, 64), (3, 4, 8)])
+def test_second_stage_fills_its_batches(monkeypatch, n, k, max_batch):
+    """solve_failures on the first stage's program: every lane of its power-of-two batches
+    solves a failed target (none is padding), each target gets at least k of them (the spare
+    ones in turn: counts differ by at most one), and per target the first reached lane wins."""
+    import modarm_jax.ik.driver as driver
+
+    cfg = IKConfig(restarts=2, stage2_restarts=2 * k, stage2_iterations=96, stage2_min_batch=8)
+    seen = []
+
+    def fake_solve(ch, tp, td, key, bx, config, params, pay):
+        t = np.asarray(tp)[:, 0].astype(int)  # the target index, carried in x
+        seen.append(t)
+        lane = np.arange(t.size) + 1000 * len(seen)  # a lane id, in call order
+        reached = (lane % 3 == 0) & (t % 2 == 0)  # odd targets never reached
+        err = 0.5 + 0.01 * (lane % 7)
+        z = np.zeros(t.size)
+        return driver.IKResult(q=lane[:, None].astype(np.float32), pos_err=err, dir_err=z,
+                               within_limits=z == 0, collision_free=z == 0,
+                               self_collision_free=z == 0, torque_ratio=z, reached=reached)  # fmt: skip
+
+    monkeypatch.setattr(driver, "solve_on_host", fake_solve)
+
+    def inputs(idx):
+        tp = np.stack([np.asarray(idx, float), np.zeros(len(idx)), np.zeros(len(idx))], 1)
+        return None, tp, tp, None, 0.0
+
+    res = driver.solve_failures(inputs, n, jax.random.PRNGKey(0), cfg, STRICT, max_batch)
+    size = seen[0].size
+    assert all(s.size == size for s in seen) and size & (size - 1) == 0 and size <= max_batch
+    counts = np.bincount(np.concatenate(seen), minlength=n)
+    assert (
+        counts.min() >= k and counts.max() - counts.min() <= 1 and counts.sum() == size * len(seen)
+    )
+    lanes = np.concatenate([np.arange(s.size) + 1000 * (c + 1) for c, s in enumerate(seen)])
+    targets = np.concatenate(seen)
+    for t in range(n):
+        mine = lanes[targets == t]
+        hit = mine[mine % 3 == 0] if t % 2 == 0 else mine[:0]
+        want = hit[0] if hit.size else mine[np.argmin(0.5 + 0.01 * (mine % 7))]
+        assert res.q[t, 0] == want and bool(res.reached[t]) == bool(hit.size)

@@ -1,10 +1,13 @@
 """evaluate(): reached flags, scores, solutions re-checked with MuJoCo C, obstacles, determinism.
 
-All calls share one IK configuration (its second stage runs on the first stage's program) and
-the lane buckets, so the solver compiles once per obstacle bucket.
+All calls but one (the floor test's, without the floor) share one IK configuration (its second
+stage runs on the first stage's program) and the lane buckets, so the solver compiles once per
+obstacle bucket.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import mujoco
@@ -113,12 +116,17 @@ def test_same_key_same_result(run, library):
 
 def test_floor_counts_as_an_obstacle(library):
     """A target on the floor is reached with the tool pointing down, but not pointing up (the
-    gripper would have to sit below the floor)."""
+    gripper would have to sit below the floor): without the floor the same pose is reached."""
     tasks = make_tasks([[0.35, 0.1, 0.02], [0.35, 0.1, 0.02]], [[0, 0, -1], [0, 0, 1]])
     ev = evaluate(library, [DEMO, SHORT], tasks, key=jax.random.PRNGKey(0), ik_config=CFG,
                   num_slots=SLOTS)  # fmt: skip
     assert ev.reached[0, 0]
-    assert not ev.reached[0, 1] and not ev.collision_free[0, 1]
+    assert not ev.reached[0, 1]
+    up = make_tasks([[0.35, 0.1, 0.02]], [[0, 0, 1]])
+    no_floor = dataclasses.replace(CFG, floor=False)
+    ev = evaluate(library, [DEMO], up, key=jax.random.PRNGKey(0), ik_config=no_floor,
+                  num_slots=SLOTS)  # fmt: skip
+    assert ev.reached[0, 0]
 
 
 def test_chain_cache_is_per_module_object(library):
