@@ -342,9 +342,14 @@ def _lanes_free(
 ) -> jax.Array:
     """Collision-free flags [R, B] of the lanes q_lanes [R, B, S] (obstacles and floor). A box
     set whose every box is padding (tasks without obstacles) gets the floor check only, from
-    the sphere centres X [3, P, R, B] of a shared chain when given (lanes_centres)."""
+    the sphere centres X [3, P, R, B] of a shared chain when given (lanes_centres): tested
+    before the branch on the boxes, whose operands would otherwise include X (a branch that
+    reads the centres made a 4096-target solve ~1.3x slower)."""
     R, B = q_lanes.shape[:2]
     chain_axis = 0 if chain.lower.ndim == 2 else None
+    floor_given = None
+    if floor and X is not None and chain_axis is None:
+        floor_given = lanes_floor_free(chain, P, q_lanes, X)
 
     def checked(bx):
         box_axis = None
@@ -364,7 +369,9 @@ def _lanes_free(
     def floor_only(_=None):
         if not floor:
             return jnp.ones((R, B), bool)
-        return lanes_floor_free(chain, P, q_lanes, X) if chain_axis is None else checked(None)
+        if floor_given is not None:
+            return floor_given
+        return lanes_floor_free(chain, P, q_lanes) if chain_axis is None else checked(None)
 
     if boxes is None:
         return floor_only()

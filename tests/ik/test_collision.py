@@ -6,6 +6,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from modarm_jax.compiler import compile_chain
 from modarm_jax.ik import (
@@ -98,12 +99,17 @@ def test_floor_check_of_a_shared_chain_matches_the_sphere_centres(library):
     assert 0 < np.mean(fast) < 1  # both kinds of lanes occur
 
 
-def test_an_empty_box_set_checks_only_the_floor(chain6_spheres):
-    """Padded boxes that are all masked give what no boxes give, floor included."""
+@pytest.mark.parametrize("reseeds", [3, 0])
+def test_an_empty_box_set_checks_only_the_floor(chain6_spheres, reseeds):
+    """Padded boxes that are all masked give what no boxes give, floor included: with the
+    physical checks in the solver's loop (re-seed rounds) and after it (none: the floor then
+    comes from the sphere centres the self-collision check shares)."""
     ch, p, n = chain6_spheres
     m = len(p)
+    cfg = IKConfig(physical_reseeds=reseeds)
     off = Boxes(lo=np.zeros((m, 2, 3)), hi=np.ones((m, 2, 3)), mask=np.zeros((m, 2), bool))
-    r_off = solve(ch, p, n, jax.random.key(3), boxes=off)
-    r_none = solve(ch, p, n, jax.random.key(3))
-    for name in ("reached", "collision_free", "q"):
+    r_off = solve(ch, p, n, jax.random.key(3), boxes=off, config=cfg)
+    r_none = solve(ch, p, n, jax.random.key(3), config=cfg)
+    assert 0 < np.mean(r_none.collision_free) < 1  # the floor check flags some lanes, not all
+    for name in ("reached", "collision_free", "self_collision_free", "torque_ratio", "q"):
         np.testing.assert_array_equal(getattr(r_off, name), getattr(r_none, name))
