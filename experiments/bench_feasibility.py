@@ -184,7 +184,8 @@ def scorer_path(lib) -> dict:
 def reseed_path(lib, repeats: int = 21) -> dict:
     """The first stage alone (one start, no second stage) on 4096 targets of feasible poses per
     number of re-seed rounds, against the paper's acceptance; then the targets the default
-    solver misses of 8192 per (rounds, second-stage starts)."""
+    solver misses of 6 x 8192 (target sets and keys of seeds 0..5) per (rounds, second-stage
+    starts: at least that many per missed target)."""
     from modarm_jax.ik import IKParams, solve
 
     d, tasks = feasible_fk_tasks(lib, DESIGN6, 4096, 0, 0.01)
@@ -203,13 +204,18 @@ def reseed_path(lib, repeats: int = 21) -> dict:
             times[k].append(_median_s(lambda f=f: jax.block_until_ready(f(tp, td)), 1))
     stage1 = {k: {"median_ms": 1e3 * statistics.median(times[k]), "reached_share": reached[k]}
               for k in fns}  # fmt: skip
-    d, tasks = feasible_fk_tasks(lib, DESIGN6, 8192, 0, 0.01)
-    missed = {}
-    for n, s2 in ((0, 8), (0, 4), (3, 4), (3, 2)):
-        cfg = dataclasses.replace(DEFAULT_IK, physical_reseeds=n, stage2_restarts=s2)
-        ev = evaluate(lib, d, tasks, key=key, ik_config=cfg)
-        missed[f"{n} rounds, stage 2 {s2}"] = int((~ev.reached).sum())
-    return {"stage1_4096": stage1, "evaluate_8192_missed": missed}
+    missed: dict = {}
+    for seed in range(MISSED_SEEDS):
+        d, tasks = feasible_fk_tasks(lib, DESIGN6, 8192, seed, 0.01)
+        for n, s2 in ((0, 8), (0, 4), (3, 4), (3, 3), (3, 2)):
+            cfg = dataclasses.replace(DEFAULT_IK, physical_reseeds=n, stage2_restarts=s2)
+            ev = evaluate(lib, d, tasks, key=jax.random.PRNGKey(seed), ik_config=cfg)
+            label = f"{n} rounds, stage 2 {s2}"
+            missed[label] = missed.get(label, 0) + int((~ev.reached).sum())
+    return {"stage1_4096": stage1, f"evaluate_{MISSED_SEEDS}x8192_missed": missed}
+
+
+MISSED_SEEDS = 6  # target sets (seeds 0..5) of 8192 targets each for the missed counts
 
 
 def table5_groups(lib, groups: int, budget: int) -> dict:
@@ -292,7 +298,8 @@ def _print_tables(result: dict) -> None:
         print("\n| first stage, 4096 targets | ms per call | reached |\n|---|---|---|")
         for k, r in result["reseeds"]["stage1_4096"].items():
             print(f"| {k} | {r['median_ms']:.1f} | {100 * r['reached_share']:.1f}% |")
-        print(f"\nmissed of 8192: {result['reseeds']['evaluate_8192_missed']}")
+        key = f"evaluate_{MISSED_SEEDS}x8192_missed"
+        print(f"\nmissed of {MISSED_SEEDS} x 8192: {result['reseeds'][key]}")
 
 
 if __name__ == "__main__":
