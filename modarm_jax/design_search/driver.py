@@ -55,14 +55,21 @@ METHODS = ("ga", "exhaustive", "random", "ddqn")
 DEFAULT_BUDGET = {"ga": 2000, "random": 2000, "exhaustive": 100_000, "ddqn": 500}
 # Search-time scorer (single stage; only `reached` and the errors of the near misses count, so
 # the self-collision check skips the starts that miss the tolerances) and the final exact check
-# (stage 2 equal to stage 1, so the two stages share one compilation). Neither restarts
-# physically infeasible solutions mid-solve (IKConfig.physical_reseeds): with eight starts per
-# target, in the scorer it cost 33-44% per call and reached no more design-task pairs.
+# (stage 2 equal to stage 1, so the two stages share one compilation; every failed design-task
+# pair gets the same 8 second-stage starts whatever else failed: the search ranks designs by it,
+# stage2_fill=False). Neither restarts physically infeasible solutions mid-solve
+# (IKConfig.physical_reseeds): with eight starts per target, in the scorer it cost 33-44% per
+# call and reached no more design-task pairs.
 SEARCH_IK = IKConfig(
     iterations=64, restarts=8, reseed_every=6, self_check_misses=False, physical_reseeds=0
 )
 FINAL_IK = IKConfig(
-    iterations=64, restarts=8, stage2_restarts=8, stage2_iterations=64, physical_reseeds=0
+    iterations=64,
+    restarts=8,
+    stage2_restarts=8,
+    stage2_iterations=64,
+    stage2_fill=False,
+    physical_reseeds=0,
 )
 # design batch sizes of the device scorer, each one compiled program: the GA and the ddqn
 # search score at most a few dozen new designs at a time (64), exhaustive and random search

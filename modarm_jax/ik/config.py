@@ -19,7 +19,9 @@ class IKConfig:
     iterations: DLS iterations per lane (rounded up to a multiple of reseed_every); restarts:
     parallel starts per target; reseed_every: lanes that are neither a valid solution nor still
     converging inside the limits get a fresh start every this many iterations (0: never).
-    stage2_*: used by solve_two_stage for the targets the first stage failed. floor: the plane
+    stage2_*: used by solve_two_stage for the targets the first stage failed (stage2_fill: on
+    the first stage's program, the batches' spare lanes give them more starts; see
+    ik.solve_failures). floor: the plane
     z = 0 is an obstacle for every collision sphere moved by a joint. collision_candidates:
     per target, only the this many restarts with the smallest task error inside the limits
     get the (costly) collision check; a target is reported unreached when all of them collide
@@ -48,6 +50,7 @@ class IKConfig:
     stage2_restarts: int = 8
     stage2_iterations: int = 48
     stage2_min_batch: int = 256
+    stage2_fill: bool = True
     floor: bool = True
     collision_candidates: int = 2
     self_collision: bool = True

@@ -475,13 +475,13 @@ def solve_failures(inputs, n: int, key, config: IKConfig, params: IKParams, max_
 
     When stage2_iterations equals iterations and stage2_restarts is a multiple of restarts, it
     runs on the first stage's program, so a small call compiles one program, not two: each
-    target becomes at least k = stage2_restarts / restarts lanes, in batches of a power of two
-    of at least stage2_min_batch and at most max_batch (call c: fold_in(key, c)); the lanes
-    the batches hold beyond n k go to the targets in turn (lane j solves target j mod n), so
-    that none is padding. Per target the first reached lane is kept, else the smallest error,
-    preferring lanes inside the limits and feasible, as `solve` picks among restarts.
-    Otherwise one batch of n padded to a power of two (at least stage2_min_batch) runs
-    stage2_restarts x stage2_iterations."""
+    target becomes k = stage2_restarts / restarts lanes, in batches of a power of two of at
+    least stage2_min_batch and at most max_batch (call c: fold_in(key, c)); with stage2_fill,
+    the lanes the batches hold beyond n k go to the targets in turn (lane j solves target
+    j mod n: none is padding, and a target gets at least k), else they are padding. Per target
+    the first reached lane is kept, else the smallest error, preferring lanes inside the
+    limits and feasible, as `solve` picks among restarts. Otherwise one batch of n padded to
+    a power of two (at least stage2_min_batch) runs stage2_restarts x stage2_iterations."""
     if config.stage2_iterations != config.iterations or config.stage2_restarts % config.restarts:
         m = pow2_at_least(n, config.stage2_min_batch)
         ch, tp, td, bx, pay = inputs(np.concatenate([np.arange(n), np.zeros(m - n, np.int64)]))
@@ -491,19 +491,25 @@ def solve_failures(inputs, n: int, key, config: IKConfig, params: IKParams, max_
         return tree_take(solve_on_host(ch, tp, td, key, bx, cfg2, params, pay), slice(0, n))
     k = config.stage2_restarts // config.restarts
     B = min(max_batch, pow2_at_least(n * k, config.stage2_min_batch))
-    lanes = np.arange(-(-n * k // B) * B) % n  # lane j: target j mod n, every lane in use
+    size = -(-n * k // B) * B
+    if config.stage2_fill:
+        lanes, used = np.arange(size) % n, size  # lane j: target j mod n
+    else:
+        lanes, used = np.repeat(np.arange(n), k), n * k  # k lanes per target, then padding
+        lanes = np.concatenate([lanes, np.zeros(size - used, np.int64)])
     parts = []
-    for c, s in enumerate(range(0, lanes.size, B)):
+    for c, s in enumerate(range(0, size, B)):
         ch, tp, td, bx, pay = inputs(lanes[s : s + B])
         r = solve_on_host(ch, tp, td, program_cache.fold_in(key, c), bx, config, params, pay)
         parts.append(r)
-    res = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
+    res = jax.tree.map(lambda *xs: np.concatenate(xs)[:used], *parts)
     err = np.maximum(res.pos_err / params.eps_p, res.dir_err / params.eps_n)
     feasible = res.collision_free & res.self_collision_free & (res.torque_ratio <= 1.0)
     penalty = np.where(res.within_limits & feasible, 0.0, 1e6)
     score = np.where(res.reached, -1.0, err + penalty)
-    # per target its lanes in order (j = round * n + target): the first reached, else the best
-    rounds = np.full((-(-lanes.size // n) * n,), np.inf)
-    rounds[: lanes.size] = score
-    best = np.argmin(rounds.reshape(-1, n), axis=0) * n + np.arange(n)
-    return jax.tree.map(lambda x: x[best], res)
+    # per target its lanes in lane order: the first reached, else the first of the best
+    order = np.lexsort((np.arange(used), lanes[:used]))
+    starts = np.searchsorted(lanes[:used][order], np.arange(n))
+    low = np.repeat(np.minimum.reduceat(score[order], starts), np.diff([*starts, used]))
+    first = np.minimum.reduceat(np.where(score[order] == low, np.arange(used), used), starts)
+    return jax.tree.map(lambda x: x[order[first]], res)

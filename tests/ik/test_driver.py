@@ -95,14 +95,17 @@ def test_singular_and_zero_joint_chains_never_nan(chain15):
     assert np.all(np.isfinite(np.asarray(r.pos_err)))
 
 
+@pytest.mark.parametrize("fill", [True, False])
 @pytest.mark.parametrize(("n", "k", "max_batch"), [(5, 3, 16), (40, 2, 64), (3, 4, 8)])
-def test_second_stage_fills_its_batches(monkeypatch, n, k, max_batch):
-    """solve_failures on the first stage's program: every lane of its power-of-two batches
-    solves a failed target (none is padding), each target gets at least k of them (the spare
-    ones in turn: counts differ by at most one), and per target the first reached lane wins."""
+def test_second_stage_batches(monkeypatch, n, k, max_batch, fill):
+    """solve_failures on the first stage's program: power-of-two batches; with stage2_fill
+    every lane solves a failed target (none is padding) and each gets at least k of them (the
+    spare ones in turn: counts differ by at most one), without it exactly k; per target the
+    first reached of its lanes wins, else the first of the smallest error."""
     import modarm_jax.ik.driver as driver
 
-    cfg = IKConfig(restarts=2, stage2_restarts=2 * k, stage2_iterations=96, stage2_min_batch=8)
+    cfg = IKConfig(restarts=2, stage2_restarts=2 * k, stage2_iterations=96, stage2_min_batch=8,
+                   stage2_fill=fill)  # fmt: skip
     seen = []
 
     def fake_solve(ch, tp, td, key, bx, config, params, pay):
@@ -125,14 +128,16 @@ def test_second_stage_fills_its_batches(monkeypatch, n, k, max_batch):
     res = driver.solve_failures(inputs, n, jax.random.PRNGKey(0), cfg, STRICT, max_batch)
     size = seen[0].size
     assert all(s.size == size for s in seen) and size & (size - 1) == 0 and size <= max_batch
-    counts = np.bincount(np.concatenate(seen), minlength=n)
-    assert (
-        counts.min() >= k and counts.max() - counts.min() <= 1 and counts.sum() == size * len(seen)
-    )
+    used = size * len(seen) if fill else n * k
+    targets = np.concatenate(seen)[:used]
     lanes = np.concatenate([np.arange(s.size) + 1000 * (c + 1) for c, s in enumerate(seen)])
-    targets = np.concatenate(seen)
+    counts = np.bincount(targets, minlength=n)
+    if fill:
+        assert counts.min() >= k and counts.max() - counts.min() <= 1
+    else:
+        assert (counts == k).all() and len(seen) == -(-n * k // size)
     for t in range(n):
-        mine = lanes[targets == t]
+        mine = lanes[:used][targets == t]
         hit = mine[mine % 3 == 0] if t % 2 == 0 else mine[:0]
         want = hit[0] if hit.size else mine[np.argmin(0.5 + 0.01 * (mine % 7))]
         assert res.q[t, 0] == want and bool(res.reached[t]) == bool(hit.size)
