@@ -18,14 +18,7 @@ from modarm_jax.ik.config import (
     IKResult,
     with_constraints,
 )
-from modarm_jax.ik.driver import (
-    merge_stage2,
-    solve,
-    solve_failures,
-    solve_on_host,
-    solve_two_stage,
-    stage2_improves,
-)
+from modarm_jax.ik.driver import solve, solve_on_host
 from modarm_jax.ik.fastmath import SINCOS_MAX_ERR, fused_outputs, recip, rsqrt, sincos, wrap_angle
 from modarm_jax.ik.feasibility import (
     GRAVITY,
@@ -36,6 +29,7 @@ from modarm_jax.ik.feasibility import (
     lanes_torque_ratio,
 )
 from modarm_jax.ik.kernel import SoAChain, SoATargets, as_f32_chain, dls_step, pack_chain, soa_chain
+from modarm_jax.ik.stage2 import merge_stage2, solve_failures, solve_two_stage, stage2_improves
 
 __all__ = [
     "collides",
