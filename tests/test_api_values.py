@@ -81,6 +81,10 @@ CASES = {
         _ev(ik_config=M.IKConfig(self_check_misses="no")),
         "ik_config.self_check_misses: expected True or False, got 'no'",
     ),
+    "evaluate stage2_fill switch": (
+        _ev(ik_config=M.IKConfig(stage2_fill=1)),
+        "ik_config.stage2_fill: expected True or False, got 1",
+    ),
     "evaluate ik_params text": (_ev(ik_params="x"), "ik_params: expected IKParams, got str"),
     "evaluate damping nan": (
         _ev(ik_params=M.IKParams(damping=NAN)),
