@@ -9,7 +9,7 @@ import numpy as np
 
 from modarm_jax import struct
 from modarm_jax.ik.config import Boxes
-from modarm_jax.ik.fastmath import sincos
+from modarm_jax.ik.fastmath import fused_outputs, sincos
 from modarm_jax.ik.kernel import SLOT_ROWS, mat_mat, mat_vec, spin, vec_add
 from modarm_jax.kinematics import Chain, sphere_centres
 
@@ -191,15 +191,22 @@ def lanes_frames(P: jax.Array, q_lanes: jax.Array) -> jax.Array:
     slots = P[: SLOT_ROWS * S].reshape(S, SLOT_ROWS, *lane)
 
     def step(F, xs):
-        row, qk = xs
+        row, s, co = xs
         R = (tuple(F[0:3]), tuple(F[3:6]), tuple(F[6:9]))
         RJ = mat_mat(R, tuple(tuple(row[3 * j + i] for i in range(3)) for j in range(3)))
         pJ = vec_add(tuple(F[9:12]), mat_vec(R, tuple(row[9 + i] for i in range(3))))
-        cols = spin(RJ, *sincos(jnp.where(row[16] > 0, qk, 0.0)))
-        F = jnp.stack([jnp.broadcast_to(v, (C, B)) for v in (*cols[0], *cols[1], *cols[2], *pJ)])
+        cols = spin(RJ, s, co)
+        # the 12 rows as the outputs of one kernel (as separate stack operands, each was a kernel
+        # of its own: 12 per slot step)
+        rows = (jnp.broadcast_to(v, (C, B)) for v in (*cols[0], *cols[1], *cols[2], *pJ))
+        F = jnp.stack(fused_outputs(*rows))
         return F, F
 
     eye = jnp.asarray([1, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0], jnp.float32)
     F0 = jnp.broadcast_to(eye[:, None, None], (12, C, B))
-    _, Fs = jax.lax.scan(step, F0, (slots, jnp.moveaxis(q_lanes, -1, 0)))
+    # every slot's sin and cos in one kernel before the scan (in each step instead, the
+    # solver's checks of 256-lane tiles ran ~15% slower)
+    active = slots[:, 16].reshape(S, 1, -1) > 0  # [S, 1, B|1]
+    s, co = sincos(jnp.where(active, jnp.moveaxis(q_lanes, -1, 0), 0.0))
+    _, Fs = jax.lax.scan(step, F0, (slots, s, co))
     return jnp.concatenate([F0[None], Fs])
