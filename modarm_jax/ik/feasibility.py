@@ -165,7 +165,10 @@ def _where_tiles(need: jax.Array, tile: int, tile_fn, init):
 
 _NEED_TILE = 64  # lanes per step of a `_where` check with one chain per target
 _PAIR_CHUNK = 512  # listed pairs tested per loop step of one pair list per target
-_LANE_TILE = 512  # lanes per step of a shared chain's `_where` checks
+# lanes per step of a shared chain's `_where` checks: in the solver's re-seed rounds (4096
+# lanes, of which 3698, 1173, 520 and 492 checked) 256-lane tiles took 2.37 ms against 2.82 for
+# 512 (192: the same as 256; 1024 and more: slower still)
+_LANE_TILE = 256
 
 
 def _listed_hits(pairs: jax.Array, X: jax.Array, at_zero: tuple, rad: jax.Array) -> jax.Array:
