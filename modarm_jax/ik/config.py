@@ -41,7 +41,10 @@ class IKConfig:
     such round checks only the lanes not cleared by an earlier one; 0, or reseed_every 0:
     never). With every lane a collision candidate, a start that passes the checks at such a
     round within ik.driver.SETTLE (a tenth) of both tolerances is settled: reported with that
-    q and its errors, without the remaining iterations' polish, and not checked again.
+    q and its errors, without the remaining iterations' polish, and not checked again; a start
+    that passes at such a round but not within SETTLE is polished on and checked again at the
+    end, and reported as it was when it passed if its final q fails the tolerances, the limits
+    or the checks.
     """
 
     iterations: int = 96

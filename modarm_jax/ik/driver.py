@@ -257,8 +257,11 @@ def _iterate(P, T, u0, config: IKConfig, params: IKParams, physical=None, final_
         """Restart the valid lanes that are physically infeasible; keep the feasible ones that
         meet SETTLE of the tolerances as they are (`settled`: reported with this q, its errors
         and its checks). Lanes that passed an earlier checkpoint (`cleared`) are not checked
-        again, except, in the last round, every lane not settled."""
-        Q, pe2, dir_err, within, cleared, free, ratio, settled, Qs, pe2s, dirs = carry
+        again, except, in the last round, every lane not settled; a lane's q, errors and
+        torque ratio where it passed are kept (`passed`), reported if the last round's q
+        fails (_reported)."""
+        Q, pe2, dir_err, within, cleared, free, ratio = carry[:7]
+        settled, Qs, pe2s, dirs, passed, ratios = carry[7:]
         ok = (pe2 <= params.eps_p * params.eps_p) & (dir_err <= params.eps_n) & (within > 0.5)
         last = rnd == rounds
         need = (ok & ~cleared) | (last & ~settled)
@@ -269,8 +272,10 @@ def _iterate(P, T, u0, config: IKConfig, params: IKParams, physical=None, final_
         bad = fresh & ~feasible
         tight = (pe2 <= (SETTLE * params.eps_p) ** 2) & (dir_err <= SETTLE * params.eps_n)
         settle = fresh & feasible & tight & final_checks
-        Qs, pe2s, dirs = (
-            jnp.where(settle, a, b) for a, b in ((Q, Qs), (pe2, pe2s), (dir_err, dirs))
+        passes = fresh & feasible & final_checks  # kept: reported if its polish spoils it
+        Qs, pe2s, dirs, ratios = (
+            jnp.where(passes, a, b)
+            for a, b in ((Q, Qs), (pe2, pe2s), (dir_err, dirs), (ratio, ratios))
         )
         u = tuple(u0[k] for k in range(S))
         q = tuple(Q[k] for k in range(S))
@@ -288,21 +293,44 @@ def _iterate(P, T, u0, config: IKConfig, params: IKParams, physical=None, final_
             Qs,
             pe2s,
             dirs,
+            passed | passes,
+            ratios,
         )
 
     zeros = jnp.zeros((R, B), jnp.float32)
     carry = (Q, zeros, zeros, zeros)
     if physical is not None:
-        carry = (*carry, zeros > 1, zeros < 1, zeros, zeros > 1, Q, zeros, zeros)
+        carry = (*carry, zeros > 1, zeros < 1, zeros, zeros > 1, Q, zeros, zeros, zeros > 1, zeros)
     out = jax.lax.fori_loop(0, rounds, round_body, carry)
     Q, pe2, dir_err, within = out[:4]
-    if physical is not None and final_checks:  # the settled lanes as they were settled
-        settled, Qs, pe2s, dirs = out[7:]
-        Q = jnp.where(settled, Qs, Q)
-        pe2, dir_err = jnp.where(settled, pe2s, pe2), jnp.where(settled, dirs, dir_err)
-        within = jnp.where(settled, 1.0, within)
     checks = out[5:7] if final_checks else None
+    if physical is not None and final_checks:
+        settled, Qs, pe2s, dirs, passed, ratios = out[7:]
+        final = (Q, pe2, dir_err, within, *checks)
+        reported = _reported(final, (Qs, pe2s, dirs, ratios), settled, passed, params)
+        Q, pe2, dir_err, within = reported[:4]
+        checks = reported[4:]
     return jnp.moveaxis(Q, 0, -1), pe2, dir_err, within > 0.5, checks  # q_lanes [R, B, S]
+
+
+def _reported(final: tuple, at_pass: tuple, settled, passed, params: IKParams) -> tuple:
+    """The lanes' reported (Q [S, R, B], pos_err2, dir_err, within (0/1), self_collision_free,
+    torque_ratio) [R, B]: those of the final iterate (final), except for the settled lanes and
+    the lanes whose final iterate misses the tolerances, the limits or the checks after they
+    passed a checkpoint (passed): those as they were there (at_pass: Q, pos_err2, dir_err,
+    torque_ratio; inside the limits and free of self-collision)."""
+    Q, pe2, dir_err, within, free, ratio = final
+    Qp, pe2p, dir_p, ratio_p = at_pass
+    ok = (pe2 <= params.eps_p * params.eps_p) & (dir_err <= params.eps_n) & (within > 0.5)
+    use = settled | (passed & ~(ok & free & (ratio <= 1.0)))
+    return (
+        jnp.where(use, Qp, Q),
+        jnp.where(use, pe2p, pe2),
+        jnp.where(use, dir_p, dir_err),
+        jnp.where(use, 1.0, within),
+        free | use,
+        jnp.where(use, ratio_p, ratio),
+    )
 
 
 def _collision_candidates(lanes: tuple, C: int, params: IKParams) -> tuple:

@@ -268,7 +268,10 @@ def test_physical_reseeds_restart_infeasible_solutions_and_leave_the_paper_path(
     q3 = np.asarray(res[3].q)[None]
     assert np.all(np.asarray(_self_free(ch, q3))[0][reached])
     assert np.all(_torque_ratio(ch, q3)[0][reached] <= 1.0)
-    # settled starts (ik.driver.SETTLE) are reported with their own q: the errors are its errors
+    # settled starts (ik.driver.SETTLE) and starts reported as they were when they passed a
+    # re-seed round come with their own q: the errors and the checks are its errors and checks
+    np.testing.assert_array_equal(np.asarray(_self_free(ch, q3))[0], res[3].self_collision_free)
+    np.testing.assert_allclose(_torque_ratio(ch, q3)[0], res[3].torque_ratio, rtol=1e-5)
     at_pos, at_dir = _tool_targets(d, q3)
     np.testing.assert_allclose(np.linalg.norm(at_pos - pos, axis=-1), res[3].pos_err, atol=2e-5)
     np.testing.assert_allclose(1.0 - np.sum(at_dir * dirs, -1), res[3].dir_err, atol=2e-5)
