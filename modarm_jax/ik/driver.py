@@ -306,7 +306,7 @@ def _iterate(P, T, u0, config: IKConfig, params: IKParams, physical=None, final_
     checks = out[5:7] if final_checks else None
     if physical is not None and final_checks:
         settled, Qs, pe2s, dirs, passed, ratios = out[7:]
-        final = (Q, pe2, dir_err, within, *checks)
+        final = (Q, pe2, dir_err, within, *out[5:7])
         reported = _reported(final, (Qs, pe2s, dirs, ratios), settled, passed, params)
         Q, pe2, dir_err, within = reported[:4]
         checks = reported[4:]
