@@ -14,20 +14,26 @@ with the paper's acceptance, in one process:
 4. the mid-solve physical re-seeds (IKConfig.physical_reseeds) on targets of feasible poses:
    one jitted first stage of 4096 targets per number of rounds (median of 21 calls, timed
    alternately with the paper's acceptance), and the targets `evaluate` of 8192 misses per
-   rounds and second-stage starts.
+   rounds and second-stage starts;
+5. (--parts versions --old DIR, not by default) case 1's targets of feasible poses with the
+   default solver under each acceptance, for this checkout and the checkout DIR, the four
+   calls taking turns in one process: the two versions' costs and speeds side by side.
 
 Writes experiments/results/feasibility_bench.json and prints markdown tables.
 
     python experiments/bench_feasibility.py [--groups 10] [--budget 300] [--parts ik scorer table5]
+        [--parts versions --old DIR]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -54,7 +60,7 @@ from modarm_jax.reach import DEFAULT_IK  # noqa: E402
 from modarm_jax.tasks import load_tasks, pad_boxes  # noqa: E402
 
 ACCEPTANCE = ("paper", "physical")
-PARTS = ("ik", "scorer", "table5", "reseeds")
+PARTS = ("ik", "scorer", "table5", "reseeds", "versions")
 
 
 def _median_s(fn, repeats: int = 5) -> float:
@@ -146,6 +152,107 @@ def ik_path(lib, n: int = 8192, repeats: int = 15) -> dict:
         rows["throughput_cost_median_of_round_ratios"] = 1 - 1 / statistics.median(ratios)
         out[label] = rows
     return out
+
+
+def versions_path(old_dir: Path, n: int = 8192, repeats: int = 15) -> dict:
+    """The third ik_path case (`evaluate`, default solver, n targets of feasible poses) under
+    each acceptance, for this checkout and for the checkout old_dir, the four calls taking turns
+    in one process (each version's package under its own module objects, installed for its
+    calls): the versions' costs and speeds measured side by side, without the drift between
+    separate runs."""
+    versions = {"this": _Version(None), "old": _Version(old_dir)}
+    calls, out = {}, {"old": _describe_checkout(old_dir)}
+    for v, ver in versions.items():
+        with ver.active():
+            mod = ver.script()
+            lib = mod.load_library(mod.default_library_path())
+            d, tasks = mod.feasible_fk_tasks(lib, mod.DESIGN6, n, 0, 0.01)
+        for c in ACCEPTANCE:
+
+            def call(ver=ver, mod=mod, lib=lib, d=d, tasks=tasks, c=c):
+                with ver.active():
+                    key = mod.jax.random.PRNGKey(0)
+                    cfg = mod.DEFAULT_IK
+                    return mod.evaluate(lib, d, tasks, key=key, ik_config=cfg, constraints=c)
+
+            calls[(v, c)] = call
+            out.setdefault(v, {})[c] = {"reached_share": float(call().reached.mean())}
+    order = list(calls)
+    times: dict = {k: [] for k in order}
+    for i in range(repeats):  # the four calls in turn, reversed every other round
+        for k in order[:: 1 if i % 2 == 0 else -1]:
+            times[k].append(_median_s(calls[k], 1))
+    for (v, c), t in times.items():
+        med = statistics.median(t)
+        out[v][c] |= {"median_s": med, "targets_per_s": n / med, "times_s": t}
+    for v in versions:
+        t_paper, t_phys = times[(v, "paper")], times[(v, "physical")]
+        ratios = [b / a for a, b in zip(t_paper, t_phys, strict=True)]
+        out[v]["throughput_cost"] = 1 - statistics.median(t_paper) / statistics.median(t_phys)
+        out[v]["throughput_cost_median_of_round_ratios"] = 1 - 1 / statistics.median(ratios)
+    old_t, new_t = times[("old", "physical")], times[("this", "physical")]
+    speedup = statistics.median([a / b for a, b in zip(old_t, new_t, strict=True)])
+    out["physical_speedup_median_of_round_ratios"] = speedup
+    return out
+
+
+def _describe_checkout(root: Path) -> str:
+    """`checkout of <commit>` for a git checkout, else its folder's name (for the results)."""
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+            capture_output=True, text=True, check=True,
+        ).stdout.strip()  # fmt: skip
+        return f"checkout of {commit}"
+    except (OSError, subprocess.CalledProcessError):
+        return root.name
+
+
+class _Version:
+    """One checkout's modarm_jax and experiment modules (None: this one's), as a set of module
+    objects that `active()` installs in sys.modules (with its paths first on sys.path) for the
+    duration of a block: every import its code makes then, at any depth, is its own."""
+
+    PREFIXES = ("modarm_jax", "bench_evaluate", "bench_feasibility", "benchutil", "paper_table5")
+
+    def __init__(self, root: Path | None):
+        self.root = root
+        self.modules = None if root is None else {}
+        self.paths = [] if root is None else [str(root), str(root / "experiments")]
+
+    def _ours(self) -> dict:
+        return {m: x for m, x in sys.modules.items() if m.split(".")[0] in self.PREFIXES}
+
+    @contextlib.contextmanager
+    def active(self):
+        if self.modules is None:  # this checkout's modules are the ones loaded
+            yield
+            return
+        saved, path = self._ours(), list(sys.path)
+        for m in saved:
+            del sys.modules[m]
+        sys.modules.update(self.modules)
+        sys.path[:0] = self.paths
+        try:
+            yield
+        finally:
+            self.modules = self._ours()
+            for m in self.modules:
+                del sys.modules[m]
+            sys.modules.update(saved)
+            sys.path[:] = path
+
+    def script(self):
+        """This script's module as the checkout has it (call inside active())."""
+        if self.root is None:
+            return sys.modules[__name__]
+        import bench_feasibility as script
+
+        import modarm_jax
+
+        if not Path(modarm_jax.__file__).resolve().is_relative_to(self.root.resolve()):
+            raise SystemExit(f"--old {self.root}: imported {modarm_jax.__file__} instead")
+        return script
 
 
 def scorer_path(lib) -> dict:
@@ -246,16 +353,23 @@ def main() -> int:
     ap.add_argument(
         "--out", default=str(ROOT / "experiments" / "results" / "feasibility_bench.json")
     )
-    ap.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS))
+    ap.add_argument(
+        "--parts", nargs="+", choices=PARTS, default=[p for p in PARTS if p != "versions"]
+    )
+    ap.add_argument("--old", type=Path, help="part versions: the checkout to compare with")
     args = ap.parse_args()
+    if "versions" in args.parts and args.old is None:
+        ap.error("--parts versions needs --old DIR (a checkout of the version to compare with)")
     lib = load_library(default_library_path())
     command = (
         f"python experiments/bench_feasibility.py --groups {args.groups} --budget {args.budget}"
     )
-    if args.parts != list(PARTS):
+    if args.parts != [p for p in PARTS if p != "versions"]:
         command += (
             f" --parts {' '.join(args.parts)} --out {Path(args.out).resolve().relative_to(ROOT)}"
         )
+    if "versions" in args.parts:
+        command += f" --old <{_describe_checkout(args.old)}>"
     result = {"command": command, "machine": machine(), "load_average_1_5_15": os.getloadavg()}
     if "ik" in args.parts:
         result["ik_path"] = ik_path(lib)
@@ -265,6 +379,8 @@ def main() -> int:
         result["table5_groups"] = table5_groups(lib, args.groups, args.budget)
     if "reseeds" in args.parts:
         result["reseeds"] = reseed_path(lib)
+    if "versions" in args.parts:
+        result["versions"] = versions_path(args.old)
     Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.out}\n")
     _print_tables(result)
@@ -300,6 +416,18 @@ def _print_tables(result: dict) -> None:
             print(f"| {k} | {r['median_ms']:.1f} | {100 * r['reached_share']:.1f}% |")
         key = f"evaluate_{MISSED_SEEDS}x8192_missed"
         print(f"\nmissed of {MISSED_SEEDS} x 8192: {result['reseeds'][key]}")
+    if "versions" in result:
+        vs = result["versions"]
+        print("\n| version, 8192 feasible-pose targets | paper [targets/s] | physical | cost |")
+        print("|---|---|---|---|")
+        for v in ("this", "old"):
+            r = vs[v]
+            print(f"| {v} | {r['paper']['targets_per_s']:,.0f} | "
+                  f"{r['physical']['targets_per_s']:,.0f} | {100 * r['throughput_cost']:.0f}% "
+                  f"(rounds: {100 * r['throughput_cost_median_of_round_ratios']:.0f}%) |")  # fmt: skip
+        print(
+            f"\nphysical checks, this vs old: {vs['physical_speedup_median_of_round_ratios']:.2f}x"
+        )
 
 
 if __name__ == "__main__":
