@@ -161,7 +161,7 @@ def versions_path(old_dir: Path, n: int = 8192, repeats: int = 15) -> dict:
     calls): the versions' costs and speeds measured side by side, without the drift between
     separate runs."""
     versions = {"this": _Version(None), "old": _Version(old_dir)}
-    calls, out = {}, {"old": _describe_checkout(old_dir)}
+    calls, out = {}, {"old_checkout": _describe_checkout(old_dir)}
     for v, ver in versions.items():
         with ver.active():
             mod = ver.script()
