@@ -21,8 +21,8 @@ class IKConfig:
     converging inside the limits get a fresh start every this many iterations (0: never).
     stage2_*: used by solve_two_stage for the targets the first stage failed (stage2_fill: on
     the first stage's program, the batches' spare lanes give them more starts; see
-    ik.solve_failures). floor: the plane
-    z = 0 is an obstacle for every collision sphere moved by a joint. collision_candidates:
+    ik.solve_failures). floor: the plane z = 0 is an obstacle for every collision sphere moved
+    by a joint. collision_candidates:
     per target, only the this many restarts with the smallest task error inside the limits
     get the (costly) collision check; a target is reported unreached when all of them collide
     even if a worse restart was free. 0 (or >= restarts) checks every restart.

@@ -254,25 +254,23 @@ def _iterate(P, T, u0, config: IKConfig, params: IKParams, physical=None, final_
     per = max(1, rounds // (config.physical_reseeds + 1))  # rounds between the checkpoints
 
     def checkpoint(rnd, carry):
-        """Restart the valid lanes that are physically infeasible; keep the feasible ones that
-        meet SETTLE of the tolerances as they are (`settled`: reported with this q, its errors
-        and its checks). Lanes that passed an earlier checkpoint (`cleared`) are not checked
-        again, except, in the last round, every lane not settled; a lane's q, errors and
-        torque ratio where it passed are kept (`passed`), reported if the last round's q
-        fails (_reported)."""
+        """Restart the valid lanes that are physically infeasible; keep the q, errors and
+        torque ratio of the feasible ones as they are here (`passed`). Those that meet SETTLE
+        of the tolerances are settled (_settled: reported with this q, its errors and its
+        checks). Lanes that passed an earlier checkpoint (`cleared`) are not checked again,
+        except, in the last round, every lane not settled; a passed lane whose last-round q
+        fails is reported as it passed (_reported)."""
         Q, pe2, dir_err, within, cleared, free, ratio = carry[:7]
-        settled, Qs, pe2s, dirs, passed, ratios = carry[7:]
-        ok = (pe2 <= params.eps_p * params.eps_p) & (dir_err <= params.eps_n) & (within > 0.5)
+        Qs, pe2s, dirs, passed, ratios = carry[7:]
+        ok = _meets(pe2, dir_err, within, params)
         last = rnd == rounds
-        need = (ok & ~cleared) | (last & ~settled)
+        need = (ok & ~cleared) | (last & ~_settled(passed, pe2s, dirs, params))
         free_n, ratio_n = physical(jnp.moveaxis(Q, 0, -1), need)
         free, ratio = jnp.where(need, free_n, free), jnp.where(need, ratio_n, ratio)
         fresh = ok & ~cleared & ~last
         feasible = free & (ratio <= 1.0)
         bad = fresh & ~feasible
-        tight = (pe2 <= (SETTLE * params.eps_p) ** 2) & (dir_err <= SETTLE * params.eps_n)
-        settle = fresh & feasible & tight & final_checks
-        passes = fresh & feasible & final_checks  # kept: reported if its polish spoils it
+        passes = fresh & feasible & final_checks
         Qs, pe2s, dirs, ratios = (
             jnp.where(passes, a, b)
             for a, b in ((Q, Qs), (pe2, pe2s), (dir_err, dirs), (ratio, ratios))
@@ -281,47 +279,48 @@ def _iterate(P, T, u0, config: IKConfig, params: IKParams, physical=None, final_
         q = tuple(Q[k] for k in range(S))
         q = reseed_where(q, unpack_chain(P, S), u, rnd.astype(jnp.float32) - 0.5, bad)
         cleared = (ok & ~bad) | cleared
-        return (
-            jnp.stack(q),
-            pe2,
-            dir_err,
-            within,
-            cleared,
-            free,
-            ratio,
-            settled | settle,
-            Qs,
-            pe2s,
-            dirs,
-            passed | passes,
-            ratios,
-        )
+        flags = (cleared, free, ratio)
+        return (jnp.stack(q), pe2, dir_err, within, *flags, Qs, pe2s, dirs, passed | passes, ratios)
 
     zeros = jnp.zeros((R, B), jnp.float32)
     carry = (Q, zeros, zeros, zeros)
     if physical is not None:
-        carry = (*carry, zeros > 1, zeros < 1, zeros, zeros > 1, Q, zeros, zeros, zeros > 1, zeros)
+        carry = (*carry, zeros > 1, zeros < 1, zeros, Q, zeros, zeros, zeros > 1, zeros)
     out = jax.lax.fori_loop(0, rounds, round_body, carry)
     Q, pe2, dir_err, within = out[:4]
     checks = out[5:7] if final_checks else None
     if physical is not None and final_checks:
-        settled, Qs, pe2s, dirs, passed, ratios = out[7:]
+        Qs, pe2s, dirs, passed, ratios = out[7:]
         final = (Q, pe2, dir_err, within, *out[5:7])
-        reported = _reported(final, (Qs, pe2s, dirs, ratios), settled, passed, params)
+        reported = _reported(final, (Qs, pe2s, dirs, ratios), passed, params)
         Q, pe2, dir_err, within = reported[:4]
         checks = reported[4:]
     return jnp.moveaxis(Q, 0, -1), pe2, dir_err, within > 0.5, checks  # q_lanes [R, B, S]
 
 
-def _reported(final: tuple, at_pass: tuple, settled, passed, params: IKParams) -> tuple:
+def _meets(pe2, dir_err, within, params: IKParams) -> jax.Array:
+    """Squared position error [m^2], direction error and within-limits flag (0/1) meet the
+    tolerances inside the limits."""
+    return (pe2 <= params.eps_p * params.eps_p) & (dir_err <= params.eps_n) & (within > 0.5)
+
+
+def _settled(passed, pe2p, dir_p, params: IKParams) -> jax.Array:
+    """The lanes that passed a checkpoint within SETTLE of both tolerances (errors pe2p [m^2],
+    dir_p where they passed): reported as they passed, not checked again."""
+    tight = (pe2p <= (SETTLE * params.eps_p) ** 2) & (dir_p <= SETTLE * params.eps_n)
+    return passed & tight
+
+
+def _reported(final: tuple, at_pass: tuple, passed, params: IKParams) -> tuple:
     """The lanes' reported (Q [S, R, B], pos_err2, dir_err, within (0/1), self_collision_free,
-    torque_ratio) [R, B]: those of the final iterate (final), except for the settled lanes and
-    the lanes whose final iterate misses the tolerances, the limits or the checks after they
-    passed a checkpoint (passed): those as they were there (at_pass: Q, pos_err2, dir_err,
-    torque_ratio; inside the limits and free of self-collision)."""
+    torque_ratio) [R, B]: those of the final iterate (final), except for the settled lanes
+    (_settled) and the lanes whose final iterate misses the tolerances, the limits or the
+    checks after they passed a checkpoint (passed): those as they were there (at_pass: Q,
+    pos_err2, dir_err, torque_ratio; inside the limits and free of self-collision)."""
     Q, pe2, dir_err, within, free, ratio = final
     Qp, pe2p, dir_p, ratio_p = at_pass
-    ok = (pe2 <= params.eps_p * params.eps_p) & (dir_err <= params.eps_n) & (within > 0.5)
+    ok = _meets(pe2, dir_err, within, params)
+    settled = _settled(passed, pe2p, dir_p, params)
     use = settled | (passed & ~(ok & free & (ratio <= 1.0)))
     return (
         jnp.where(use, Qp, Q),
