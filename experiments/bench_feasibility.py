@@ -124,7 +124,7 @@ def ik_path(lib, n: int = 8192, repeats: int = 15) -> dict:
         def call(c, cfg=cfg, d=d, tasks=tasks):
             return evaluate(lib, d, tasks, key=key, ik_config=cfg, constraints=c)
 
-        rows, times = {}, {c: [] for c in ACCEPTANCE}
+        rows: dict = {}
         for c in ACCEPTANCE:
             t0 = time.perf_counter()
             ev = call(c)
@@ -139,17 +139,11 @@ def ik_path(lib, n: int = 8192, repeats: int = 15) -> dict:
                     ev.self_collision_free[met].mean()
                 )
                 rows[c]["torque_ok_share_of_met"] = float(ev.torque_ok[met].mean())
-        for i in range(repeats):  # ABBA: a drift of the machine's speed falls on both
-            for c in ACCEPTANCE[:: 1 if i % 2 == 0 else -1]:
-                times[c].append(_median_s(lambda c=c: call(c), 1))
+        times = _time_in_turns({c: (lambda c=c: call(c)) for c in ACCEPTANCE}, repeats)
         for c in ACCEPTANCE:
             med = statistics.median(times[c])
             rows[c] |= {"median_s": med, "targets_per_s": n / med, "times_s": times[c]}
-        rows["throughput_cost"] = (
-            1 - rows["physical"]["targets_per_s"] / rows["paper"]["targets_per_s"]
-        )
-        ratios = [b / a for a, b in zip(times["paper"], times["physical"], strict=True)]
-        rows["throughput_cost_median_of_round_ratios"] = 1 - 1 / statistics.median(ratios)
+        rows |= _costs(times["paper"], times["physical"])
         out[label] = rows
     return out
 
@@ -177,23 +171,37 @@ def versions_path(old_dir: Path, n: int = 8192, repeats: int = 15) -> dict:
 
             calls[(v, c)] = call
             out.setdefault(v, {})[c] = {"reached_share": float(call().reached.mean())}
-    order = list(calls)
-    times: dict = {k: [] for k in order}
-    for i in range(repeats):  # the four calls in turn, reversed every other round
-        for k in order[:: 1 if i % 2 == 0 else -1]:
-            times[k].append(_median_s(calls[k], 1))
+    times = _time_in_turns(calls, repeats)
     for (v, c), t in times.items():
         med = statistics.median(t)
         out[v][c] |= {"median_s": med, "targets_per_s": n / med, "times_s": t}
     for v in versions:
-        t_paper, t_phys = times[(v, "paper")], times[(v, "physical")]
-        ratios = [b / a for a, b in zip(t_paper, t_phys, strict=True)]
-        out[v]["throughput_cost"] = 1 - statistics.median(t_paper) / statistics.median(t_phys)
-        out[v]["throughput_cost_median_of_round_ratios"] = 1 - 1 / statistics.median(ratios)
+        out[v] |= _costs(times[(v, "paper")], times[(v, "physical")])
     old_t, new_t = times[("old", "physical")], times[("this", "physical")]
     speedup = statistics.median([a / b for a, b in zip(old_t, new_t, strict=True)])
     out["physical_speedup_median_of_round_ratios"] = speedup
     return out
+
+
+def _time_in_turns(calls: dict, repeats: int) -> dict:
+    """Seconds of `repeats` calls of each of calls' functions, the calls taking turns in their
+    order, reversed every other round (ABBA: a drift of the machine's speed falls on all)."""
+    order = list(calls)
+    times: dict = {k: [] for k in order}
+    for i in range(repeats):
+        for k in order[:: 1 if i % 2 == 0 else -1]:
+            times[k].append(_median_s(calls[k], 1))
+    return times
+
+
+def _costs(t_paper: list, t_physical: list) -> dict:
+    """The physical checks' throughput cost from the two acceptances' call times (taken in
+    turns): of the medians, and as the median of the rounds' ratios."""
+    ratios = [b / a for a, b in zip(t_paper, t_physical, strict=True)]
+    return {
+        "throughput_cost": 1 - statistics.median(t_paper) / statistics.median(t_physical),
+        "throughput_cost_median_of_round_ratios": 1 - 1 / statistics.median(ratios),
+    }
 
 
 def _describe_checkout(root: Path) -> str:
