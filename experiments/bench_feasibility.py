@@ -15,14 +15,16 @@ with the paper's acceptance, in one process:
    one jitted first stage of 4096 targets per number of rounds (median of 21 calls, timed
    alternately with the paper's acceptance), and the targets `evaluate` of 8192 misses per
    rounds and second-stage starts;
-5. (--parts versions --old DIR, not by default) case 1's targets of feasible poses with the
+5. (--parts tiles, not by default) the solver's in-loop checks of the lanes its re-seed
+   rounds check, per lanes gathered per step;
+6. (--parts versions --old DIR, not by default) case 1's targets of feasible poses with the
    default solver under each acceptance, for this checkout and the checkout DIR, the four
    calls taking turns in one process: the two versions' costs and speeds side by side.
 
 Writes experiments/results/feasibility_bench.json and prints markdown tables.
 
     python experiments/bench_feasibility.py [--groups 10] [--budget 300] [--parts ik scorer table5]
-        [--parts versions --old DIR]
+        [--parts tiles] [--parts versions --old DIR]
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import functools
 import json
 import os
 import statistics
@@ -60,7 +63,8 @@ from modarm_jax.reach import DEFAULT_IK  # noqa: E402
 from modarm_jax.tasks import load_tasks, pad_boxes  # noqa: E402
 
 ACCEPTANCE = ("paper", "physical")
-PARTS = ("ik", "scorer", "table5", "reseeds", "versions")
+PARTS = ("ik", "scorer", "table5", "reseeds", "tiles", "versions")
+OPTIONAL_PARTS = ("tiles", "versions")  # not run by default
 
 
 def _median_s(fn, repeats: int = 5) -> float:
@@ -296,6 +300,36 @@ def scorer_path(lib) -> dict:
     return out
 
 
+def tile_path(lib, repeats: int = 41) -> dict:
+    """The solver's in-loop checks (ik.lanes_feasible_where, both checks) of 4096 lanes of the
+    benchmark design at random joint values, for the lanes its re-seed rounds check on targets
+    of feasible poses (3698, 1173, 520 and 492 of 4096), per lanes gathered per step
+    (feasibility._LANE_TILE): ms per call, the tile sizes taking turns (median of `repeats`)."""
+    from modarm_jax.ik import feasibility, lanes_feasible_where, pack_chain
+
+    ch = design_chain(lib, DESIGN6)
+    P, rng = pack_chain(ch), np.random.default_rng(0)
+    q = jax.numpy.asarray(rng.uniform(-2, 2, (1, 4096, 8)), np.float32)
+    default, fns = feasibility._LANE_TILE, {}
+    for tile in (192, 256, 512, 1024):
+        feasibility._LANE_TILE = tile  # read when traced
+        fn = jax.jit(lambda q, need: lanes_feasible_where(ch, P, q, need, 0.0, 0.0))
+        fns[tile] = fn.lower(q, np.ones((1, 4096), bool)).compile()  # traced with this tile
+    feasibility._LANE_TILE = default
+    out: dict = {"default_tile": default}
+    for count in (3698, 1173, 520, 492):
+        need = (rng.permutation(4096) < count)[None]
+        calls = {t: functools.partial(_run_compiled, f, q, need) for t, f in fns.items()}
+        times = _time_in_turns(calls, repeats)
+        out[f"{count}_lanes_ms"] = {t: 1e3 * statistics.median(v) for t, v in times.items()}
+    out["sum_ms"] = {t: sum(out[f"{c}_lanes_ms"][t] for c in (3698, 1173, 520, 492)) for t in fns}
+    return out
+
+
+def _run_compiled(f, *args):
+    return jax.block_until_ready(f(*args))
+
+
 def reseed_path(lib, repeats: int = 21) -> dict:
     """The first stage alone (one start, no second stage) on 4096 targets of feasible poses per
     number of re-seed rounds, against the paper's acceptance; then the targets the default
@@ -362,7 +396,7 @@ def main() -> int:
         "--out", default=str(ROOT / "experiments" / "results" / "feasibility_bench.json")
     )
     ap.add_argument(
-        "--parts", nargs="+", choices=PARTS, default=[p for p in PARTS if p != "versions"]
+        "--parts", nargs="+", choices=PARTS, default=[p for p in PARTS if p not in OPTIONAL_PARTS]
     )
     ap.add_argument("--old", type=Path, help="part versions: the checkout to compare with")
     args = ap.parse_args()
@@ -372,7 +406,7 @@ def main() -> int:
     command = (
         f"python experiments/bench_feasibility.py --groups {args.groups} --budget {args.budget}"
     )
-    if args.parts != [p for p in PARTS if p != "versions"]:
+    if args.parts != [p for p in PARTS if p not in OPTIONAL_PARTS]:
         command += (
             f" --parts {' '.join(args.parts)} --out {Path(args.out).resolve().relative_to(ROOT)}"
         )
@@ -387,6 +421,8 @@ def main() -> int:
         result["table5_groups"] = table5_groups(lib, args.groups, args.budget)
     if "reseeds" in args.parts:
         result["reseeds"] = reseed_path(lib)
+    if "tiles" in args.parts:
+        result["tiles"] = tile_path(lib)
     if "versions" in args.parts:
         result["versions"] = versions_path(args.old)
     Path(args.out).write_text(json.dumps(result, indent=2) + "\n")
@@ -424,6 +460,20 @@ def _print_tables(result: dict) -> None:
             print(f"| {k} | {r['median_ms']:.1f} | {100 * r['reached_share']:.1f}% |")
         key = f"evaluate_{MISSED_SEEDS}x8192_missed"
         print(f"\nmissed of {MISSED_SEEDS} x 8192: {result['reseeds'][key]}")
+    if "tiles" in result:
+        print(
+            "\n| lanes checked of 4096 | "
+            + " | ".join(f"tile {t}" for t in result["tiles"]["sum_ms"])
+            + " |"
+        )
+        print("|---|" + "---|" * len(result["tiles"]["sum_ms"]))
+        for k, row in result["tiles"].items():
+            if k.endswith("_ms"):
+                print(
+                    f"| {k[:-3].replace('_', ' ')} [ms] | "
+                    + " | ".join(f"{v:.2f}" for v in row.values())
+                    + " |"
+                )
     if "versions" in result:
         vs = result["versions"]
         print("\n| version, 8192 feasible-pose targets | paper [targets/s] | physical | cost |")

@@ -165,9 +165,9 @@ def _where_tiles(need: jax.Array, tile: int, tile_fn, init):
 
 _NEED_TILE = 64  # lanes per step of a `_where` check with one chain per target
 _PAIR_CHUNK = 512  # listed pairs tested per loop step of one pair list per target
-# lanes per step of a shared chain's `_where` checks: in the solver's re-seed rounds (4096
-# lanes, of which 3698, 1173, 520 and 492 checked) 256-lane tiles took 2.37 ms against 2.82 for
-# 512 (192: the same as 256; 1024 and more: slower still)
+# lanes per step of a shared chain's `_where` checks: for the lanes the solver's re-seed rounds
+# check (3698, 1173, 520 and 492 of 4096) 256-lane tiles take 2.46 ms against 2.87 for 512
+# (192: 2.44; 1024: 3.60; experiments/bench_feasibility.py --parts tiles)
 _LANE_TILE = 256
 
 
