@@ -168,14 +168,18 @@ def versions_path(old_dir: Path, n: int = 8192, repeats: int = 15) -> dict:
         for c in ACCEPTANCE:
 
             def call(ver=ver, mod=mod, lib=lib, d=d, tasks=tasks, c=c):
+                """The evaluate call and its seconds, timed inside the version's block (the
+                module swap of `active` is not counted)."""
                 with ver.active():
                     key = mod.jax.random.PRNGKey(0)
                     cfg = mod.DEFAULT_IK
-                    return mod.evaluate(lib, d, tasks, key=key, ik_config=cfg, constraints=c)
+                    t0 = time.perf_counter()
+                    ev = mod.evaluate(lib, d, tasks, key=key, ik_config=cfg, constraints=c)
+                    return ev, time.perf_counter() - t0
 
             calls[(v, c)] = call
-            out.setdefault(v, {})[c] = {"reached_share": float(call().reached.mean())}
-    times = _time_in_turns(calls, repeats)
+            out.setdefault(v, {})[c] = {"reached_share": float(call()[0].reached.mean())}
+    times = _time_in_turns(calls, repeats, timed=lambda call: call()[1])
     for (v, c), t in times.items():
         med = statistics.median(t)
         out[v][c] |= {"median_s": med, "targets_per_s": n / med, "times_s": t}
@@ -187,14 +191,16 @@ def versions_path(old_dir: Path, n: int = 8192, repeats: int = 15) -> dict:
     return out
 
 
-def _time_in_turns(calls: dict, repeats: int) -> dict:
+def _time_in_turns(calls: dict, repeats: int, timed=None) -> dict:
     """Seconds of `repeats` calls of each of calls' functions, the calls taking turns in their
-    order, reversed every other round (ABBA: a drift of the machine's speed falls on all)."""
+    order, reversed every other round (ABBA: a drift of the machine's speed falls on all);
+    timed(call) -> seconds, where given, measures a call (default: the whole call)."""
+    timed = timed or (lambda call: _median_s(call, 1))
     order = list(calls)
     times: dict = {k: [] for k in order}
     for i in range(repeats):
         for k in order[:: 1 if i % 2 == 0 else -1]:
-            times[k].append(_median_s(calls[k], 1))
+            times[k].append(timed(calls[k]))
     return times
 
 
@@ -407,9 +413,9 @@ def main() -> int:
         f"python experiments/bench_feasibility.py --groups {args.groups} --budget {args.budget}"
     )
     if args.parts != [p for p in PARTS if p not in OPTIONAL_PARTS]:
-        command += (
-            f" --parts {' '.join(args.parts)} --out {Path(args.out).resolve().relative_to(ROOT)}"
-        )
+        out = Path(args.out).resolve()
+        out = out.relative_to(ROOT) if out.is_relative_to(ROOT) else out
+        command += f" --parts {' '.join(args.parts)} --out {out}"
     if "versions" in args.parts:
         command += f" --old <{_describe_checkout(args.old)}>"
     result = {"command": command, "machine": machine(), "load_average_1_5_15": os.getloadavg()}
