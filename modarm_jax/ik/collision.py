@@ -133,18 +133,24 @@ def lanes_sphere_centres(chain: Chain, P: jax.Array, q_lanes: jax.Array) -> jax.
 
 
 def lanes_floor_free(
-    chain: Chain, P: jax.Array, q_lanes: jax.Array, X: jax.Array | None = None
+    chain: Chain,
+    P: jax.Array,
+    q_lanes: jax.Array,
+    X: jax.Array | None = None,
+    Fr: jax.Array | None = None,
 ) -> jax.Array:
     """[C, B] flags: no sphere moved by a joint (frame >= 1) with its centre below z = 0, for
-    joint values q_lanes [C, B, S] of one shared chain (sphere arrays [P]), or from its sphere
-    centres X [3, P, C, B] (lanes_centres) when given. Lanes stay the last axis and each
-    sphere's frame is one row gather (lanes_points), ~3x faster on CPU than the per-lane centres
-    of lanes_sphere_centres."""
+    joint values q_lanes [C, B, S] of the packed chain P (shared, or one per target b), from the
+    lanes' frames Fr or, for a shared chain, its sphere centres X [3, P, C, B]
+    (lanes_centres) when given. Lanes stay the last axis and each sphere's frame is one row
+    gather (lanes_points), ~3x faster on CPU than the per-lane centres of
+    lanes_sphere_centres."""
     if X is None:
-        z = lanes_points(chain.sphere_pos, chain.sphere_slot, lanes_frames(P, q_lanes))[2]
+        Fr = lanes_frames(P, q_lanes) if Fr is None else Fr
+        z = lanes_points(chain.sphere_pos, chain.sphere_slot, Fr)[2]
     else:
         z = X[2]
-    moving = ((chain.sphere_slot > 0) & (chain.sphere_radius > 0))[:, None, None]
+    moving = lanes_last((chain.sphere_slot > 0) & (chain.sphere_radius > 0), 1)
     return ~jnp.any(moving & (z < 0.0), axis=0)
 
 

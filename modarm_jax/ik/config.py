@@ -36,8 +36,9 @@ class IKConfig:
     where few do); an unreached target's reported restart is then picked without it.
     physical_reseeds: with either physical check on, this many evenly spaced re-seed rounds
     (every iterations / reseed_every / (physical_reseeds + 1) rounds) also restart the lanes
-    that meet the tolerances inside the limits but self-collide or overload a joint, so that a
-    start that lands on an infeasible solution tries again within the same iterations (each
+    that meet the tolerances inside the limits but self-collide, overload a joint or (with
+    floor) put a moving sphere below the floor, so that a start that lands on an infeasible
+    solution tries again within the same iterations (each
     such round checks only the lanes not cleared by an earlier one; 0, or reseed_every 0:
     never). With every lane a collision candidate, a start that passes the checks at such a
     round within ik.driver.SETTLE (a tenth) of both tolerances is settled: reported with that

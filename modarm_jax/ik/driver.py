@@ -103,8 +103,8 @@ def _solve(chain, target_pos, target_dir, key, boxes, config: IKConfig, params, 
     err = jnp.maximum(pos_err / params.eps_p, dir_err / params.eps_n)
     lanes = (q_lanes, pos_err, dir_err, within, err)
     if in_loop:
-        free = _lanes_free(chain, P, q_lanes, boxes, config.floor)
-        self_free, ratio = physical_checks
+        self_free, ground, ratio = physical_checks
+        free = _lanes_free(chain, P, q_lanes, boxes, config.floor, ground)
     else:
         if checks and 0 < C < R:
             lanes = _collision_candidates(lanes, C, params)
@@ -114,11 +114,12 @@ def _solve(chain, target_pos, target_dir, key, boxes, config: IKConfig, params, 
 
 
 def _physical(chain, P, config: IKConfig, params: IKParams, payload, q_lanes, need):
-    """(self_collision_free, torque_ratio) [R, B] of the lanes `need` of q_lanes [R, B, S]
-    ((True, 0) elsewhere): the physical checks of config, without obstacles and floor."""
-    return lanes_feasible_where(
-        chain, P, q_lanes, need, payload, params.self_margin, config.self_collision, config.torques
-    )
+    """(self_collision_free, floor_free, torque_ratio) [R, B] of the lanes `need` of q_lanes
+    [R, B, S] ((True, True, 0) elsewhere): the physical checks of config and its floor, without
+    obstacles."""
+    margin = params.self_margin
+    checks = (config.self_collision, config.torques, config.floor)
+    return lanes_feasible_where(chain, P, q_lanes, need, payload, margin, *checks)
 
 
 def _lanes_feasible(chain, P, lanes, boxes, config: IKConfig, params: IKParams, payload):
@@ -130,10 +131,11 @@ def _lanes_feasible(chain, P, lanes, boxes, config: IKConfig, params: IKParams, 
     R, B = q_lanes.shape[:2]
     Fr = lanes_frames(P, q_lanes) if config.self_collision or config.torques else None
     # one shared chain's sphere centres, computed once for its self-collision and floor checks
-    X = None
+    X, ground = None, None
     if config.self_collision and config.self_check_misses and chain.sphere_radius.ndim == 1:
         X = lanes_centres(chain, Fr)
-    free = _lanes_free(chain, P, q_lanes, boxes, config.floor, X)
+        ground = lanes_floor_free(chain, P, q_lanes, X) if config.floor else None
+    free = _lanes_free(chain, P, q_lanes, boxes, config.floor, ground)
     ratio = jnp.zeros((R, B), jnp.float32)
     if config.torques:
         ratio = lanes_torque_ratio(chain, P, q_lanes, payload, Fr)
@@ -215,10 +217,11 @@ def _iterate(P, T, u0, config: IKConfig, params: IKParams, physical=None, final_
     """The DLS iterations of every lane from the starts u0 [S, R, B] of the packed chain P and
     targets T: q_lanes [R, B, S] [rad], squared position error [R, B] [m^2], direction error
     [R, B] and within-limits flag [R, B] of the final iterate, and (self_collision_free,
-    torque_ratio) [R, B] of it when final_checks (else None). With `physical` (q_lanes,
-    need [R, B]) -> (self_collision_free, torque_ratio) of the lanes need,
-    config.physical_reseeds evenly spaced re-seed rounds also restart the valid lanes
-    (tolerances met inside the limits) that self-collide or overload a joint."""
+    floor_free, torque_ratio) [R, B] of it when final_checks (else None). With `physical`
+    (q_lanes, need [R, B]) -> (self_collision_free, floor_free, torque_ratio) of the lanes
+    need, config.physical_reseeds evenly spaced re-seed rounds also restart the valid lanes
+    (tolerances met inside the limits) that self-collide, overload a joint or, with
+    config.floor, put a moving sphere below the floor."""
     S, R, B = u0.shape
     c, t = unpack_chain(P, S), unpack_targets(T)
     if S == 0:  # a fixed tool: only the check
@@ -260,15 +263,16 @@ def _iterate(P, T, u0, config: IKConfig, params: IKParams, physical=None, final_
         checks). Lanes that passed an earlier checkpoint (`cleared`) are not checked again,
         except, in the last round, every lane not settled; a passed lane whose last-round q
         fails is reported as it passed (_reported)."""
-        Q, pe2, dir_err, within, cleared, free, ratio = carry[:7]
-        Qs, pe2s, dirs, passed, ratios = carry[7:]
+        Q, pe2, dir_err, within, cleared, free, ground, ratio = carry[:8]
+        Qs, pe2s, dirs, passed, ratios = carry[8:]
         ok = _meets(pe2, dir_err, within, params)
         last = rnd == rounds
         need = (ok & ~cleared) | (last & ~_settled(passed, pe2s, dirs, params))
-        free_n, ratio_n = physical(jnp.moveaxis(Q, 0, -1), need)
-        free, ratio = jnp.where(need, free_n, free), jnp.where(need, ratio_n, ratio)
+        checked = physical(jnp.moveaxis(Q, 0, -1), need)
+        kept = (free, ground, ratio)
+        free, ground, ratio = (jnp.where(need, a, b) for a, b in zip(checked, kept, strict=True))
         fresh = ok & ~cleared & ~last
-        feasible = free & (ratio <= 1.0)
+        feasible = free & ground & (ratio <= 1.0)
         bad = fresh & ~feasible
         passes = fresh & feasible & final_checks
         Qs, pe2s, dirs, ratios = (
@@ -279,19 +283,20 @@ def _iterate(P, T, u0, config: IKConfig, params: IKParams, physical=None, final_
         q = tuple(Q[k] for k in range(S))
         q = reseed_where(q, unpack_chain(P, S), u, rnd.astype(jnp.float32) - 0.5, bad)
         cleared = (ok & ~bad) | cleared
-        flags = (cleared, free, ratio)
+        flags = (cleared, free, ground, ratio)
         return (jnp.stack(q), pe2, dir_err, within, *flags, Qs, pe2s, dirs, passed | passes, ratios)
 
     zeros = jnp.zeros((R, B), jnp.float32)
     carry = (Q, zeros, zeros, zeros)
     if physical is not None:
-        carry = (*carry, zeros > 1, zeros < 1, zeros, Q, zeros, zeros, zeros > 1, zeros)
+        flags = (zeros > 1, zeros < 1, zeros < 1, zeros)  # cleared, free, ground, ratio
+        carry = (*carry, *flags, Q, zeros, zeros, zeros > 1, zeros)
     out = jax.lax.fori_loop(0, rounds, round_body, carry)
     Q, pe2, dir_err, within = out[:4]
-    checks = out[5:7] if final_checks else None
+    checks = out[5:8] if final_checks else None
     if physical is not None and final_checks:
-        Qs, pe2s, dirs, passed, ratios = out[7:]
-        final = (Q, pe2, dir_err, within, *out[5:7])
+        Qs, pe2s, dirs, passed, ratios = out[8:]
+        final = (Q, pe2, dir_err, within, *out[5:8])
         reported = _reported(final, (Qs, pe2s, dirs, ratios), passed, params)
         Q, pe2, dir_err, within = reported[:4]
         checks = reported[4:]
@@ -313,21 +318,23 @@ def _settled(passed, pe2p, dir_p, params: IKParams) -> jax.Array:
 
 def _reported(final: tuple, at_pass: tuple, passed, params: IKParams) -> tuple:
     """The lanes' reported (Q [S, R, B], pos_err2, dir_err, within (0/1), self_collision_free,
-    torque_ratio) [R, B]: those of the final iterate (final), except for the settled lanes
-    (_settled) and the lanes whose final iterate misses the tolerances, the limits or the
-    checks after they passed a checkpoint (passed): those as they were there (at_pass: Q,
-    pos_err2, dir_err, torque_ratio; inside the limits and free of self-collision)."""
-    Q, pe2, dir_err, within, free, ratio = final
+    floor_free, torque_ratio) [R, B]: those of the final iterate (final), except for the
+    settled lanes (_settled) and the lanes whose final iterate misses the tolerances, the
+    limits or the checks after they passed a checkpoint (passed): those as they were there
+    (at_pass: Q, pos_err2, dir_err, torque_ratio; inside the limits, free of self-collision and
+    above the floor)."""
+    Q, pe2, dir_err, within, free, ground, ratio = final
     Qp, pe2p, dir_p, ratio_p = at_pass
     ok = _meets(pe2, dir_err, within, params)
     settled = _settled(passed, pe2p, dir_p, params)
-    use = settled | (passed & ~(ok & free & (ratio <= 1.0)))
+    use = settled | (passed & ~(ok & free & ground & (ratio <= 1.0)))
     return (
         jnp.where(use, Qp, Q),
         jnp.where(use, pe2p, pe2),
         jnp.where(use, dir_p, dir_err),
         jnp.where(use, 1.0, within),
         free | use,
+        ground | use,
         jnp.where(use, ratio_p, ratio),
     )
 
@@ -356,18 +363,19 @@ def _lanes_free(
     q_lanes: jax.Array,
     boxes: Boxes | Grid | None,
     floor: bool,
-    X: jax.Array | None = None,
+    floor_free: jax.Array | None = None,
 ) -> jax.Array:
     """Collision-free flags [R, B] of the lanes q_lanes [R, B, S] (obstacles and floor). A box
-    set whose every box is padding (tasks without obstacles) gets the floor check only, from
-    the sphere centres X [3, P, R, B] of a shared chain when given (lanes_centres): tested
-    before the branch on the boxes, whose operands would otherwise include X (a branch that
-    reads the centres made a 4096-target solve ~1.3x slower)."""
+    set whose every box is padding (tasks without obstacles) gets the floor check only. With
+    floor_free [R, B], the lanes' floor flags computed already (from a shared chain's sphere
+    centres, or by the in-loop checks), the floor is not tested again: they are read outside
+    the branch on the boxes (a branch whose operands included the sphere centres made a
+    4096-target solve ~1.3x slower)."""
     R, B = q_lanes.shape[:2]
     chain_axis = 0 if chain.lower.ndim == 2 else None
-    floor_given = None
-    if floor and X is not None and chain_axis is None:
-        floor_given = lanes_floor_free(chain, P, q_lanes, X)
+    if not floor:
+        floor_free = jnp.ones((R, B), bool)
+    test_floor = floor_free is None
 
     def checked(bx):
         box_axis = None
@@ -378,17 +386,16 @@ def _lanes_free(
         centres = lanes_sphere_centres(chain, P, q_lanes)  # [R, B, P, 3]
 
         def lane_free(ct, rad, slot, bx):
-            return free_given_centres(ct, rad, slot, bx, floor)
+            return free_given_centres(ct, rad, slot, bx, test_floor)
 
         f = jax.vmap(lane_free, in_axes=(0, chain_axis, chain_axis, box_axis))  # over targets
         f = jax.vmap(f, in_axes=(0, None, None, None))  # over restarts
-        return f(centres, chain.sphere_radius, chain.sphere_slot, bx)
+        free = f(centres, chain.sphere_radius, chain.sphere_slot, bx)
+        return free if test_floor else free & floor_free
 
     def floor_only(_=None):
-        if not floor:
-            return jnp.ones((R, B), bool)
-        if floor_given is not None:
-            return floor_given
+        if not test_floor:
+            return floor_free
         return lanes_floor_free(chain, P, q_lanes) if chain_axis is None else checked(None)
 
     if boxes is None:

@@ -21,7 +21,13 @@ import jax
 import jax.numpy as jnp
 
 from modarm_jax.host import tree_take
-from modarm_jax.ik.collision import lanes_centres, lanes_frames, lanes_last, lanes_points
+from modarm_jax.ik.collision import (
+    lanes_centres,
+    lanes_floor_free,
+    lanes_frames,
+    lanes_last,
+    lanes_points,
+)
 from modarm_jax.kinematics import Chain, pair_rule
 
 __all__ = [
@@ -104,13 +110,14 @@ def lanes_self_free_where(
 
 def lanes_feasible_where(
     chain: Chain, P: jax.Array, q_lanes: jax.Array, need: jax.Array, payload, margin,
-    self_collision: bool = True, torques: bool = True,
-) -> tuple[jax.Array, jax.Array]:  # fmt: skip
-    """(self_collision_free [C, B], torque_ratio [C, B]) at q_lanes [C, B, S] (margin [m];
-    payload [kg], scalar or [B]; as lanes_self_free and lanes_torque_ratio) of only the lanes
-    where need ((True, 0) elsewhere, and for a check left out): frames, torques and pairs
-    computed for those lanes alone, a tile at a time. The solver's in-loop checks, where the
-    re-seed rounds check the few lanes that are new."""
+    self_collision: bool = True, torques: bool = True, floor: bool = False,
+) -> tuple[jax.Array, jax.Array, jax.Array]:  # fmt: skip
+    """(self_collision_free, floor_free, torque_ratio) [C, B] at q_lanes [C, B, S] (margin
+    [m]; payload [kg], scalar or [B]; as lanes_self_free, collision.lanes_floor_free and
+    lanes_torque_ratio) of only the lanes where need ((True, True, 0) elsewhere, and for a
+    check left out): frames, centres, torques and pairs computed for those lanes alone, a tile
+    at a time. The solver's in-loop checks, where the re-seed rounds check the few lanes that
+    are new."""
     C, B = need.shape
     L, S = C * B, q_lanes.shape[-1]
     q_flat = q_lanes.reshape(L, S)
@@ -120,15 +127,20 @@ def lanes_feasible_where(
         ch, P_t = _tile_chain(chain, P, sel % B)
         q_t = q_flat[sel][None]
         Fr = lanes_frames(P_t, q_t)
-        free, ratio = jnp.ones(sel.shape, bool), jnp.zeros(sel.shape, jnp.float32)
+        free, ground = jnp.ones(sel.shape, bool), jnp.ones(sel.shape, bool)
+        ratio = jnp.zeros(sel.shape, jnp.float32)
+        # a shared chain's sphere centres, once for its pair and floor tests
+        X = lanes_centres(ch, Fr) if self_collision and ch.sphere_radius.ndim == 1 else None
         if torques:
             pay_t = pay if pay.ndim == 0 else pay[sel % B]
             ratio = lanes_torque_ratio(ch, P_t, q_t, pay_t, Fr)[0]
         if self_collision:
-            free = lanes_self_free(ch, P_t, q_t, margin, Fr)[0]
-        return free, ratio
+            free = lanes_self_free(ch, P_t, q_t, margin, Fr, X)[0]
+        if floor:
+            ground = lanes_floor_free(ch, P_t, q_t, X, Fr)[0]
+        return free, ground, ratio
 
-    init = (jnp.ones(L, bool), jnp.zeros(L, jnp.float32))
+    init = (jnp.ones(L, bool), jnp.ones(L, bool), jnp.zeros(L, jnp.float32))
     return _where_tiles(need, _tile_size(chain), tile_checks, init)
 
 

@@ -88,34 +88,37 @@ def test_singular_and_zero_joint_chains_never_nan(chain15):
 def test_reported_lanes_fall_back_to_where_they_passed():
     """The in-loop physical path's report (ik.driver._reported): a settled lane (passed within
     ik.driver.SETTLE of the tolerances) and a lane that passed a checkpoint but whose final
-    iterate fails (tolerance, limits, self-collision or torque) are reported as they were when
-    they passed; every other lane as it ended."""
+    iterate fails (tolerance, limits, self-collision, floor or torque) are reported as they
+    were when they passed; every other lane as it ended."""
     from modarm_jax.ik.driver import _reported
 
     prm = IKParams(eps_p=0.1, eps_n=0.1)
     # lanes: 0 settled (its final iterate fine), 1 passed + final self-collides, 2 passed +
     # final over torque, 3 passed + final off the tolerance, 4 passed + final fine, 5 never
-    # passed (final fails)
+    # passed (final fails), 6 passed + final below the floor
     f = jnp.float32
-    Q = jnp.arange(6, dtype=f)[None, None, :] * jnp.ones((2, 1, 1), f)  # [S=2, R=1, B=6]
-    pe2 = jnp.asarray([[1e-4, 0.0, 0.0, 0.5, 1e-4, 0.5]], f)
-    dir_err = jnp.zeros((1, 6), f)
-    within = jnp.ones((1, 6), f)
-    free = jnp.asarray([[True, False, True, True, True, False]])
-    ratio = jnp.asarray([[0.1, 0.1, 2.0, 0.1, 0.2, 0.1]], f)
+    Q = jnp.arange(7, dtype=f)[None, None, :] * jnp.ones((2, 1, 1), f)  # [S=2, R=1, B=7]
+    pe2 = jnp.asarray([[1e-4, 0.0, 0.0, 0.5, 1e-4, 0.5, 0.0]], f)
+    dir_err = jnp.zeros((1, 7), f)
+    within = jnp.ones((1, 7), f)
+    free = jnp.asarray([[True, False, True, True, True, False, True]])
+    ground = jnp.asarray([[True, True, True, True, True, True, False]])
+    ratio = jnp.asarray([[0.1, 0.1, 2.0, 0.1, 0.2, 0.1, 0.1]], f)
     Qp = -1.0 - Q
-    pe2p = jnp.asarray([[1e-5, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3]], f)  # tight: < (0.1 eps_p)^2
-    dir_p = jnp.full((1, 6), 2e-3, f)
-    ratio_p = jnp.full((1, 6), 0.5, f)
-    passed = jnp.asarray([[True, True, True, True, True, False]])
-    out = _reported((Q, pe2, dir_err, within, free, ratio), (Qp, pe2p, dir_p, ratio_p), passed, prm)
-    use = np.asarray([True, True, True, True, False, False])
-    q, e2, de, wi, fr, ra = (np.asarray(x) for x in out)
+    pe2p = jnp.asarray([[1e-5, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3]], f)  # tight: < (0.1 eps_p)^2
+    dir_p = jnp.full((1, 7), 2e-3, f)
+    ratio_p = jnp.full((1, 7), 0.5, f)
+    passed = jnp.asarray([[True, True, True, True, True, False, True]])
+    final = (Q, pe2, dir_err, within, free, ground, ratio)
+    out = _reported(final, (Qp, pe2p, dir_p, ratio_p), passed, prm)
+    use = np.asarray([True, True, True, True, False, False, True])
+    q, e2, de, wi, fr, gr, ra = (np.asarray(x) for x in out)
     np.testing.assert_array_equal(q, np.where(use, np.asarray(Qp), np.asarray(Q)))
     np.testing.assert_array_equal(e2[0], np.where(use, np.asarray(pe2p), np.asarray(pe2))[0])
     np.testing.assert_array_equal(de[0], np.where(use, 2e-3, 0.0).astype(np.float32))
     np.testing.assert_array_equal(fr[0], use | np.asarray(free)[0])
+    np.testing.assert_array_equal(gr[0], use | np.asarray(ground)[0])
     np.testing.assert_array_equal(
         ra[0], np.where(use, 0.5, np.asarray(ratio)[0]).astype(np.float32)
     )
-    np.testing.assert_array_equal(wi[0], np.ones(6, np.float32))
+    np.testing.assert_array_equal(wi[0], np.ones(7, np.float32))

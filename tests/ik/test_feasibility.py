@@ -228,10 +228,11 @@ def test_self_check_of_the_needed_lanes_only_equals_the_full_check_there(
 
 @pytest.mark.parametrize("per_lane", [False, True])
 def test_feasible_where_equals_the_full_checks_on_the_needed_lanes(library, per_lane, monkeypatch):
-    """lanes_feasible_where (the solver's in-loop checks: frames, torques and pairs of the
-    needed lanes only) equals lanes_self_free and lanes_torque_ratio on the needed lanes, over
-    several loop steps, with a payload per target; (True, 0) elsewhere."""
-    from modarm_jax.ik import lanes_feasible_where, lanes_torque_ratio
+    """lanes_feasible_where (the solver's in-loop checks: frames, torques, pairs and floor of
+    the needed lanes only) equals lanes_self_free, lanes_floor_free and lanes_torque_ratio on
+    the needed lanes, over several loop steps, with a payload per target; (True, True, 0)
+    elsewhere."""
+    from modarm_jax.ik import lanes_feasible_where, lanes_floor_free, lanes_torque_ratio
 
     ch, q, need, rng = _where_case(library, per_lane, 6, monkeypatch)
     pay = jnp.asarray(rng.uniform(0.0, 2.0, q.shape[1]), jnp.float32)
@@ -240,10 +241,15 @@ def test_feasible_where_equals_the_full_checks_on_the_needed_lanes(library, per_
         jax.jit(lambda c, q, p: lanes_torque_ratio(c, pack_chain(c), q, p))(ch, q, pay)
     )
     free = np.asarray(_self_free(ch, q))
-    where = jax.jit(lambda c, q, n, p: lanes_feasible_where(c, pack_chain(c), q, n, p, 0.0))
-    got_free, got_ratio = (np.asarray(x) for x in where(ch, q, need, pay))
+    ground = np.asarray(jax.jit(lambda c, q: lanes_floor_free(c, pack_chain(c), q))(ch, q))
+    where = jax.jit(
+        lambda c, q, n, p: lanes_feasible_where(c, pack_chain(c), q, n, p, 0.0, floor=True)
+    )
+    got_free, got_ground, got_ratio = (np.asarray(x) for x in where(ch, q, need, pay))
     need = np.asarray(need)
     np.testing.assert_array_equal(got_free, np.where(need, free, True))
+    np.testing.assert_array_equal(got_ground, np.where(need, ground, True))
+    assert not ground[need].all()  # lanes below the floor among the needed ones
     np.testing.assert_allclose(got_ratio, np.where(need, ratio, 0.0), rtol=1e-6)
     ok = free & (ratio <= 1.0)
     assert (~ok[need]).any() and ok[need].any()  # both outcomes among the needed lanes
@@ -281,3 +287,12 @@ def test_physical_reseeds_restart_infeasible_solutions_and_leave_the_paper_path(
         return str(jax.make_jaxpr(lambda p, t: solve(ch, p, t, key, None, cfg))(pos, dirs))
 
     assert paper_jaxpr(3) == paper_jaxpr(0)
+    # with the floor, the in-loop checks flag the lanes below it: the reported flags are those
+    # of the reported q, and a reached lane is above the floor
+    from modarm_jax.ik import lanes_floor_free
+
+    floor = solve(ch, pos, dirs, key, None, IKConfig(stage2_restarts=0, physical_reseeds=3))
+    qf = jnp.asarray(floor.q)[None]
+    above = np.asarray(jax.jit(lambda q: lanes_floor_free(ch, pack_chain(ch), q))(qf))[0]
+    np.testing.assert_array_equal(np.asarray(floor.collision_free), above)
+    assert np.all(above[np.asarray(floor.reached)])
