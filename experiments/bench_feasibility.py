@@ -12,9 +12,9 @@ with the paper's acceptance, in one process:
    infeasible); then a GA search with the physical checks at payload 0 and 1 kg (how many
    groups stay solvable);
 4. the mid-solve physical re-seeds (IKConfig.physical_reseeds) on targets of feasible poses:
-   one jitted first stage of 4096 targets per number of rounds (median of 21 calls, timed
-   alternately with the paper's acceptance), and the targets `evaluate` of 8192 misses per
-   rounds and second-stage starts;
+   one jitted first stage of 4096 targets per number of rounds (median of 21 calls, the
+   configurations and the paper's acceptance taking turns), and the targets `evaluate` of
+   8192 misses per rounds and second-stage starts;
 5. (--parts tiles, not by default) the solver's in-loop checks of the lanes its re-seed
    rounds check, per lanes gathered per step;
 6. (--parts versions --old DIR, not by default) case 1's targets of feasible poses with the
@@ -353,10 +353,8 @@ def reseed_path(lib, repeats: int = 21) -> dict:
         k: jax.jit(lambda p, t, c=c: solve(ch, p, t, key, None, c, prm)) for k, c in cfgs.items()
     }
     reached = {k: float(np.mean(f(tp, td).reached)) for k, f in fns.items()}
-    times: dict = {k: [] for k in fns}
-    for _ in range(repeats):
-        for k, f in fns.items():
-            times[k].append(_median_s(lambda f=f: jax.block_until_ready(f(tp, td)), 1))
+    calls = {k: (lambda f=f: jax.block_until_ready(f(tp, td))) for k, f in fns.items()}
+    times = _time_in_turns(calls, repeats)
     stage1 = {k: {"median_ms": 1e3 * statistics.median(times[k]), "reached_share": reached[k]}
               for k in fns}  # fmt: skip
     missed: dict = {}
