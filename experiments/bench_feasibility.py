@@ -5,7 +5,8 @@ with the paper's acceptance, in one process:
    (no obstacles), warm, median of 15 calls, the two acceptances taking turns: targets/s,
    reached share and cost per acceptance;
 2. the search's scorer: one `reach_batch` call of 64 random designs on the demo tasks, warm,
-   median of 5: ms per call, and the first call (trace and compile, no caches);
+   median of 9, the acceptances taking turns: ms per call, and the first call (trace and
+   compile, no caches);
 3. Table 5 groups (experiments/paper_table5.py's generator: one target, up to 5 obstacle
    cubes): a GA search per group with the paper's acceptance; its best design re-checked with
    the physical checks at payload 0 and 1 kg (how many feasible designs the checks turn
@@ -273,14 +274,16 @@ class _Version:
         return script
 
 
-def scorer_path(lib) -> dict:
+def scorer_path(lib, repeats: int = 9) -> dict:
     """One reach_batch call of 64 random designs on the demo tasks under each acceptance, and
     under the physical checks with the re-seed rounds the scorer leaves out
-    (physical_reseeds=3: "physical_reseeds")."""
+    (physical_reseeds=3: "physical_reseeds"): the first call (trace and compile), then the
+    median of `repeats` warm calls, the three taking turns."""
     tasks = pad_boxes(load_tasks(ROOT / "experiments" / "tasks" / "demo_tasks.json"))
     rng = np.random.default_rng(0)
     designs = [random_design(rng, lib, 15) for _ in range(64)]
-    out = {}
+    out: dict = {}
+    calls = {}
     reseeds = dataclasses.replace(SEARCH_IK, physical_reseeds=3)
     for c, cfg in [(c, with_constraints(SEARCH_IK, c)) for c in ACCEPTANCE] + [
         ("physical_reseeds", reseeds)
@@ -296,11 +299,13 @@ def scorer_path(lib) -> dict:
         t0 = time.perf_counter()
         r = call()
         first = time.perf_counter() - t0
+        calls[c] = call
         out[c] = {
             "first_call_s": first,
-            "median_ms": 1e3 * _median_s(call),
             "design_task_pairs_reached": int(np.asarray(r.reached)[:, : len(tasks)].sum()),
         }
+    for c, t in _time_in_turns(calls, repeats).items():
+        out[c]["median_ms"] = 1e3 * statistics.median(t)
     out["slowdown"] = out["physical"]["median_ms"] / out["paper"]["median_ms"]
     out["reseeds_slowdown"] = out["physical_reseeds"]["median_ms"] / out["physical"]["median_ms"]
     return out
