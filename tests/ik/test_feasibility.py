@@ -287,12 +287,19 @@ def test_physical_reseeds_restart_infeasible_solutions_and_leave_the_paper_path(
         return str(jax.make_jaxpr(lambda p, t: solve(ch, p, t, key, None, cfg))(pos, dirs))
 
     assert paper_jaxpr(3) == paper_jaxpr(0)
-    # with the floor, the in-loop checks flag the lanes below it: the reported flags are those
-    # of the reported q, and a reached lane is above the floor
+    # with the floor, the in-loop checks flag the lanes below it: with targets of random poses
+    # whose tool is low added, the reported flags are those of the reported q, both occur, and
+    # a reached lane is above the floor
     from modarm_jax.ik import lanes_floor_free
 
-    floor = solve(ch, pos, dirs, key, None, IKConfig(stage2_restarts=0, physical_reseeds=3))
+    q_any = _random_q(ch, 512, np.random.default_rng(4))
+    low_pos, low_dirs = _tool_targets(d, q_any)
+    low = low_pos[:, 2] < 0.35
+    pos2, dirs2 = np.concatenate([pos, low_pos[low]]), np.concatenate([dirs, low_dirs[low]])
+    cfg = IKConfig(stage2_restarts=0, physical_reseeds=3)
+    floor = solve(ch, pos2, dirs2, key, None, cfg)
     qf = jnp.asarray(floor.q)[None]
     above = np.asarray(jax.jit(lambda q: lanes_floor_free(ch, pack_chain(ch), q))(qf))[0]
     np.testing.assert_array_equal(np.asarray(floor.collision_free), above)
+    assert above.any() and not above.all()
     assert np.all(above[np.asarray(floor.reached)])
