@@ -405,6 +405,14 @@ def _lanes_free(
     return jax.lax.cond(jnp.any(boxes.mask), checked, floor_only, boxes)
 
 
+def restart_score(ok, err, valid, xp=jnp):
+    """The score by which a target's best restart is picked (the smallest): -1 where it meets
+    every criterion (ok), else its error max(pos_err / eps_p, dir_err / eps_n) plus 1e6 unless
+    it is inside the limits and feasible (valid); jax arrays, or numpy ones with xp=np (the
+    second stage's pick, ik.solve_failures)."""
+    return xp.where(ok, -1.0, err + xp.where(valid, 0.0, 1e6))
+
+
 def _best_restart(
     q_lanes, pos_err, dir_err, within, err, free, self_free, ratio, params: IKParams
 ) -> IKResult:
@@ -413,8 +421,7 @@ def _best_restart(
     efforts)."""
     feasible = free & self_free & (ratio <= 1.0)
     ok = (pos_err <= params.eps_p) & (dir_err <= params.eps_n) & within & feasible
-    score = jnp.where(ok, -1.0, err + jnp.where(within & feasible, 0.0, 1e6))
-    best = jnp.argmin(score, axis=0)  # [B]
+    best = jnp.argmin(restart_score(ok, err, within & feasible), axis=0)  # [B]
 
     def pick(x):
         return jnp.take_along_axis(x, best[None, :, *([None] * (x.ndim - 2))], axis=0)[0]

@@ -13,7 +13,7 @@ import numpy as np
 from modarm_jax import program_cache
 from modarm_jax.host import pow2_at_least, tree_take
 from modarm_jax.ik.config import Boxes, IKConfig, IKParams, IKResult
-from modarm_jax.ik.driver import solve_on_host
+from modarm_jax.ik.driver import restart_score, solve_on_host
 from modarm_jax.kinematics import Chain
 
 __all__ = ["solve_two_stage", "solve_failures", "merge_stage2", "stage2_improves"]
@@ -118,8 +118,7 @@ def solve_failures(inputs, n: int, key, config: IKConfig, params: IKParams, max_
     res = jax.tree.map(lambda *xs: np.concatenate(xs)[:used], *parts)
     err = np.maximum(res.pos_err / params.eps_p, res.dir_err / params.eps_n)
     feasible = res.collision_free & res.self_collision_free & (res.torque_ratio <= 1.0)
-    penalty = np.where(res.within_limits & feasible, 0.0, 1e6)
-    score = np.where(res.reached, -1.0, err + penalty)
+    score = restart_score(res.reached, err, res.within_limits & feasible, np)
     # per target its lanes in lane order: the first reached, else the first of the best
     order = np.lexsort((np.arange(used), lanes[:used]))
     starts = np.searchsorted(lanes[:used][order], np.arange(n))
