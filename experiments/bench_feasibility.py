@@ -66,6 +66,7 @@ from modarm_jax.tasks import load_tasks, pad_boxes  # noqa: E402
 ACCEPTANCE = ("paper", "physical")
 PARTS = ("ik", "scorer", "table5", "reseeds", "tiles", "versions")
 OPTIONAL_PARTS = ("tiles", "versions")  # not run by default
+DEFAULT_PARTS = [p for p in PARTS if p not in OPTIONAL_PARTS]
 
 
 def _median_s(fn, repeats: int = 5) -> float:
@@ -358,7 +359,7 @@ def reseed_path(lib, repeats: int = 21) -> dict:
         k: jax.jit(lambda p, t, c=c: solve(ch, p, t, key, None, c, prm)) for k, c in cfgs.items()
     }
     reached = {k: float(np.mean(f(tp, td).reached)) for k, f in fns.items()}
-    calls = {k: (lambda f=f: jax.block_until_ready(f(tp, td))) for k, f in fns.items()}
+    calls = {k: functools.partial(_run_compiled, f, tp, td) for k, f in fns.items()}
     times = _time_in_turns(calls, repeats)
     stage1 = {k: {"median_ms": 1e3 * statistics.median(times[k]), "reached_share": reached[k]}
               for k in fns}  # fmt: skip
@@ -404,9 +405,7 @@ def main() -> int:
     ap.add_argument(
         "--out", default=str(ROOT / "experiments" / "results" / "feasibility_bench.json")
     )
-    ap.add_argument(
-        "--parts", nargs="+", choices=PARTS, default=[p for p in PARTS if p not in OPTIONAL_PARTS]
-    )
+    ap.add_argument("--parts", nargs="+", choices=PARTS, default=DEFAULT_PARTS)
     ap.add_argument("--old", type=Path, help="part versions: the checkout to compare with")
     args = ap.parse_args()
     if "versions" in args.parts and args.old is None:
@@ -415,7 +414,7 @@ def main() -> int:
     command = (
         f"python experiments/bench_feasibility.py --groups {args.groups} --budget {args.budget}"
     )
-    if args.parts != [p for p in PARTS if p not in OPTIONAL_PARTS]:
+    if args.parts != DEFAULT_PARTS:
         out = Path(args.out).resolve()
         out = out.relative_to(ROOT) if out.is_relative_to(ROOT) else out
         command += f" --parts {' '.join(args.parts)} --out {out}"

@@ -100,7 +100,7 @@ def _solve(chain, target_pos, target_dir, key, boxes, config: IKConfig, params, 
         P, T, u0, config, params, physical, in_loop
     )
     pos_err = jnp.sqrt(pe2)
-    err = jnp.maximum(pos_err / params.eps_p, dir_err / params.eps_n)
+    err = task_error(pos_err, dir_err, params.eps_p, params.eps_n)
     lanes = (q_lanes, pos_err, dir_err, within, err)
     if in_loop:
         self_free, ground, ratio = physical_checks
@@ -405,9 +405,15 @@ def _lanes_free(
     return jax.lax.cond(jnp.any(boxes.mask), checked, floor_only, boxes)
 
 
+def task_error(pos_err, dir_err, eps_p, eps_n, xp=jnp):
+    """A lane's error relative to its tolerances, max(pos_err / eps_p, dir_err / eps_n) (<= 1
+    meets both); jax arrays, or numpy ones with xp=np (the second stage's host code)."""
+    return xp.maximum(pos_err / eps_p, dir_err / eps_n)
+
+
 def restart_score(ok, err, valid, xp=jnp):
     """The score by which a target's best restart is picked (the smallest): -1 where it meets
-    every criterion (ok), else its error max(pos_err / eps_p, dir_err / eps_n) plus 1e6 unless
+    every criterion (ok), else its error (task_error) plus 1e6 unless
     it is inside the limits and feasible (valid); jax arrays, or numpy ones with xp=np (the
     second stage's pick, ik.solve_failures)."""
     return xp.where(ok, -1.0, err + xp.where(valid, 0.0, 1e6))

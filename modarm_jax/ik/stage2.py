@@ -13,7 +13,7 @@ import numpy as np
 from modarm_jax import program_cache
 from modarm_jax.host import pow2_at_least, tree_take
 from modarm_jax.ik.config import Boxes, IKConfig, IKParams, IKResult
-from modarm_jax.ik.driver import restart_score, solve_on_host
+from modarm_jax.ik.driver import restart_score, solve_on_host, task_error
 from modarm_jax.kinematics import Chain
 
 __all__ = ["solve_two_stage", "solve_failures", "merge_stage2", "stage2_improves"]
@@ -24,10 +24,11 @@ def stage2_improves(first, second, eps_p, eps_n) -> np.ndarray:
     error max(pos_err / eps_p, dir_err / eps_n) is smaller than the first stage's. `first` and
     `second` carry reached, pos_err and dir_err arrays of the same lanes."""
 
-    def err(r):
-        return np.maximum(np.asarray(r.pos_err) / eps_p, np.asarray(r.dir_err) / eps_n)
-
     eps_p, eps_n = np.asarray(eps_p), np.asarray(eps_n)
+
+    def err(r):
+        return task_error(np.asarray(r.pos_err), np.asarray(r.dir_err), eps_p, eps_n, np)
+
     return np.asarray(second.reached) | (err(second) < err(first))
 
 
@@ -116,7 +117,7 @@ def solve_failures(inputs, n: int, key, config: IKConfig, params: IKParams, max_
         r = solve_on_host(ch, tp, td, program_cache.fold_in(key, c), bx, config, params, pay)
         parts.append(r)
     res = jax.tree.map(lambda *xs: np.concatenate(xs)[:used], *parts)
-    err = np.maximum(res.pos_err / params.eps_p, res.dir_err / params.eps_n)
+    err = task_error(res.pos_err, res.dir_err, params.eps_p, params.eps_n, np)
     feasible = res.collision_free & res.self_collision_free & (res.torque_ratio <= 1.0)
     score = restart_score(res.reached, err, res.within_limits & feasible, np)
     # per target its lanes in lane order: the first reached, else the first of the best
