@@ -354,7 +354,9 @@ def reseed_path(lib, repeats: int = 21) -> dict:
     tp, td = np.asarray(tasks.position, np.float32), np.asarray(tasks.direction, np.float32)
     key, prm = jax.random.PRNGKey(0), IKParams(eps_p=0.01, eps_n=0.01)
     cfgs = {"paper": with_constraints(IKConfig(stage2_restarts=0), "paper")}
-    cfgs |= {f"{n} rounds": IKConfig(stage2_restarts=0, physical_reseeds=n) for n in (0, 1, 3, 5)}
+    cfgs |= {
+        f"{n} rounds": IKConfig(stage2_restarts=0, physical_reseeds=n) for n in (0, 1, 3, 5, 7)
+    }
     fns = {
         k: jax.jit(lambda p, t, c=c: solve(ch, p, t, key, None, c, prm)) for k, c in cfgs.items()
     }
